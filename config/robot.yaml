@@ -1,0 +1,105 @@
+# cablecell — the robot: geometry and components. Single source of truth for the plant FMU's
+# parameter defaults (fmu/variables.py maps every key below to an FMU parameter).
+# Frame: x to the right, y up, origin on the ground under the top pulley. SI units throughout.
+# Sources: [paper] the seed paper, [DESIGN] shared/DESIGN.md §5, [datasheet] vendor data for the
+# named part, [assumption] our choice with the reason given, [calibration] tuned against the
+# paper's tables (the table is named).
+
+geometry:
+  pulley_top_m: [0.0, 1.50]      # [DESIGN] hoist exit point above the previously placed box
+  pulley_left_m: [-0.70, 1.00]   # [DESIGN]
+  pulley_right_m: [0.70, 1.00]   # [DESIGN]
+  workspace_x_m: [-0.60, 0.60]   # [assumption] camera field / safe envelope of the box centre
+  workspace_y_m: [0.05, 1.20]    # [assumption]
+
+box:
+  width_m: 0.20                  # [DESIGN] carried box, cables attached at its centre
+  height_m: 0.20
+
+neighbour:                       # the previously placed box [DESIGN]
+  centre_m: [0.0, 0.10]
+  width_m: 0.20
+  height_m: 0.20
+
+cable:                           # Dyneema SK78, 1 mm [paper]
+  ea_N: 40000.0                  # [DESIGN] axial stiffness E·A; k = EA / unstretched length
+  damping_Ns: 40.0               # [assumption] light: c = damping_Ns / length [N·s/m], ~2 % of critical on 1 m with 14 kg
+  break_load_N: 1950.0           # [paper] logged against peak tensions
+
+contact:                         # penalty contact of the box with ground and neighbour
+  stiffness_N_m: 2.0e6           # [assumption] stiff enough for < 0.1 mm static sink at 30 kg
+  damping_Ns_m: 3000.0           # [assumption] near-critical for 14 kg on 2e6 N/m: no bounce
+  friction_ground: 0.5           # [assumption] cardboard on floor
+  friction_box: 0.3              # [assumption] cardboard on cardboard
+  slip_speed_m_s: 0.002          # [assumption] regularisation of Coulomb friction (creep below this)
+
+motors:
+  top:                           # Beckhoff AM8032 on AX5203, gear 70, drum 42 mm [paper]
+    torque_constant_Nm_A: 0.80   # [DESIGN] kT = kE [V·s/rad]
+    resistance_ohm: 4.4          # [datasheet] AM8032 class phase-phase resistance
+    inertia_kgm2: 1.13e-4        # [datasheet] rotor + brake, drum reflected through 70:1 is negligible
+    gear_ratio: 70.0             # [paper]
+    drum_radius_m: 0.042         # [paper]
+    friction_coulomb_Nm: 0.020   # [calibration, Table 1 top swing 1-2 / 3-4] gear friction at the motor, no load
+    friction_load_ratio: 1.45    # [calibration, Table 1] load-dependent gear friction: > 1 makes the 70:1 gear self-locking
+    friction_viscous_Nms: 3.0e-4 # [calibration, Table 1 top swing 1-2]
+    current_max_A: 6.0           # [assumption] AX5203 channel continuous current
+    voltage_max_V: 300.0         # [assumption] usable phase voltage from the 560 V DC link after modulation limits
+    speed_max_rad_s: 628.0       # [datasheet] 6000 rpm
+    speed_kp_A_s: 0.05           # [assumption] drive speed loop, ~350 rad/s bandwidth on the rotor inertia
+    speed_ki_A: 2.0              # [assumption]
+    current_time_constant_s: 3.0e-4  # [assumption] closed current loop
+    brake_holding_torque_Nm: 2.5 # [datasheet] AM8032 holding brake
+    brake_engage_delay_s: 0.020  # [datasheet] order of AM803x brake engage time
+    brake_release_delay_s: 0.040 # [datasheet]
+    brake_normally_on: true      # [paper]
+    brake_coil_power_W: 11.0     # [paper]
+  left:                          # 188 W BLDC on VESC, gear 8 × 30/16, shaft radius 8 mm [paper]
+    torque_constant_Nm_A: 0.0153 # [DESIGN] 15,000 rpm unloaded at 24 V: kE = 24 / 1571
+    resistance_ohm: 0.25         # [assumption] winding + VESC FETs + wiring
+    inertia_kgm2: 4.0e-6         # [DESIGN] acts like 14 kg on the cable through 15:1 and 8 mm
+    gear_ratio: 15.0             # [paper] 8 × 30/16
+    drum_radius_m: 0.008         # [paper]
+    friction_coulomb_Nm: 0.0015  # [DESIGN] ≈ 2.8 N drag at the cable: the swing still reaches its apex near x = 0.3
+    friction_load_ratio: 0.0     # planetary + belt: back-drivable
+    friction_viscous_Nms: 5.0e-7 # [assumption] ≈ 0.9 N at the cable at 0.6 m/s
+    current_max_A: 15.0          # [assumption] VESC current limit for this motor
+    voltage_max_V: 24.0          # [assumption] 24 V supply
+    speed_max_rad_s: 1571.0      # [DESIGN] 15,000 rpm
+    speed_kp_A_s: 0.08           # [assumption] VESC speed PID
+    speed_ki_A: 2.0              # [assumption]
+    current_time_constant_s: 2.0e-4
+    brake_holding_torque_Nm: 0.30  # [assumption] ≈ 560 N at the cable
+    brake_engage_delay_s: 0.015  # [assumption]
+    brake_release_delay_s: 0.025 # [assumption]
+    brake_normally_on: true      # [paper] treated as normally-on for the energy analysis
+    brake_coil_power_W: 8.0      # [paper]
+  right:
+    torque_constant_Nm_A: 0.0153
+    resistance_ohm: 0.25
+    inertia_kgm2: 4.0e-6
+    gear_ratio: 15.0
+    drum_radius_m: 0.008
+    friction_coulomb_Nm: 0.0015
+    friction_load_ratio: 0.0
+    friction_viscous_Nms: 5.0e-7
+    current_max_A: 15.0
+    voltage_max_V: 24.0
+    speed_max_rad_s: 1571.0
+    speed_kp_A_s: 0.08
+    speed_ki_A: 2.0
+    current_time_constant_s: 2.0e-4
+    brake_holding_torque_Nm: 0.30
+    brake_engage_delay_s: 0.015
+    brake_release_delay_s: 0.025
+    brake_normally_on: true
+    brake_coil_power_W: 8.0
+
+camera:                          # [paper] 150 Hz, ±1 mm
+  rate_hz: 150.0
+  resolution_m: 0.001
+  latency_frames: 1              # [assumption] one frame of processing latency
+
+plant:
+  step_s: 1.0e-4                 # internal fixed step of the FMU, counted as integers
+  gravity_m_s2: 9.81

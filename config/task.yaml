@@ -1,0 +1,47 @@
+# cablecell — the task, the scan and the controller. Robot constants live in robot.yaml.
+
+payload:
+  mass: 14.0          # [kg] [paper]
+  x0: -0.30           # [m] start centre [DESIGN]
+  y0: 0.10            # [m] resting on the ground (box height 0.2)
+
+task:
+  target_x: 0.20      # [m] final centre, touching the neighbour's right face [DESIGN]
+  lift_height: 0.50   # [m] h_d: centre height at which the swing starts [DESIGN]
+  timeout_s: 30.0     # [s] the whole cycle; beyond it the run is a fault
+
+scan:
+  period_s: 0.001     # [s] PLC task cycle
+  watchdog_overruns: 5        # consecutive overruns that trip the watchdog (paced mode), as CODESYS's sensitivity
+  trace_flush_s: 1.0          # [s] trace.csv is flushed at least this often
+
+controller:
+  startup_s: 0.20             # [s] brakes released and drives enabled before monitor 1 may fire
+  lift_speed_m_s: 0.10        # [m/s] lift and drop speed (both methods) [assumption: ≈ 4 s lift as the paper's brake times imply]
+  accel_m_s2: 0.25            # [m/s²] ramps of the feed-forward profiles
+  position_gain_1_s: 4.0      # [1/s] camera feedback around the feed-forward velocity
+  tension_current_A: 0.55     # [A] side motor reel-in current just above static friction (≈ 6 N on the cable)
+  swing_tension_current_A: 1.30  # [A] far-side reel-in current during the swing (≈ 13 N): cable taut before the apex
+  apex_speed_m_s: 0.03        # [m/s] monitor 3: horizontal speed below this after the swing has been faster
+  drop_band_m: 0.025          # [m] half width of the brake band around the drop x
+  drop_offset_m: 0.06         # [m] drop x = target_x + this: lands clear of the neighbour
+  impact_current_A: 0.08      # [A] monitor 4/7: top current step (vs its filtered value) that means impact
+  impact_filter_s: 0.10       # [s] time constant of that filter
+  clearance_m: 0.012          # [m] monitor 5: box bottom above the ground by this
+  clear_speed_m_s: 0.03       # [m/s] slow lift for the clearance
+  contact_still_s: 0.15       # [s] monitor 6: horizontal motion stopped this long
+  contact_speed_m_s: 0.01     # [m/s] ... below this speed
+  place_speed_m_s: 0.05       # [m/s] final descent along the neighbour
+  ground_margin_m: 0.004      # [m] ground contact expected when the box bottom is within this
+
+ptp:
+  accel_fraction: 0.25        # fraction of each segment's time spent accelerating (and decelerating)
+  hover_m: 0.010              # [m] the drop ends this far above the ground
+  position_gain_1_s: 6.0
+
+limits:                       # fault monitors (issue: faults and safety)
+  camera_stale_s: 0.050       # [s] no new camera frame for this long
+  drive_stale_s: 0.020        # [s] drive telemetry older than this
+  tension_max_N: 600.0        # [N] estimated cable tension limit
+  slack_m: 0.015              # [m] encoder cable length exceeds camera distance by this where tension is needed
+  state_timeout_factor: 3.0   # a state lasting longer than this × its expected duration is a fault

@@ -1,0 +1,212 @@
+/* CableRobotPlant — physics of the planar three-cable robot with a point-mass box.
+ *
+ * State advances with a fixed internal step h (semi-implicit Euler; Coulomb friction and brakes
+ * solved implicitly per step so sticking is exact and never chatters). Sign convention for every
+ * winch: positive angle, speed, current and torque reel the cable in. */
+#include <math.h>
+#include <string.h>
+
+#include "model.h"
+
+static double clampd(double v, double lo, double hi) { return v < lo ? lo : (v > hi ? hi : v); }
+static double sat1(double v) { return clampd(v, -1.0, 1.0); }
+static double quantise(double v, double res) { return res > 0.0 ? res * floor(v / res + 0.5) : v; }
+
+static double cable_per_rad(const MotorParams *mp) { return mp->drum_radius / mp->gear_ratio; }
+
+/* Step at which camera slot `n` (n >= 1) falls: the first step at or after n / rate. */
+static int64_t frame_step(const Params *p, int64_t n) {
+    return (int64_t)ceil((double)n / (p->cam_rate * p->h) - 1e-9);
+}
+
+void model_initialize(Model *m) {
+    const Params *p = &m->p;
+    State *s = &m->s;
+    memset(s, 0, sizeof *s);
+    s->x = p->x0;
+    s->y = p->y0;
+    for (int k = 0; k < N_MOTORS; k++) {
+        MotorState *ms = &s->mot[k];
+        double d = hypot(p->pulley[k][0] - s->x, p->pulley[k][1] - s->y);
+        ms->cable0 = d;              /* cables laid taut without tension at the start */
+        ms->cable_len = d;
+        ms->coil_seen = m->u.mot[k].brake_coil;
+        ms->brake_engaged = p->mot[k].brake_normally_on ? !ms->coil_seen : ms->coil_seen;
+        ms->brake_timer = 1e9;       /* the brake state at start is settled */
+        ms->voltage = 0.0;
+    }
+    for (int i = 0; i < CAM_BUF; i++) {
+        s->cam_buf[i][0] = s->x;
+        s->cam_buf[i][1] = s->y;
+    }
+    s->cam_x = quantise(s->x, p->cam_res);
+    s->cam_y = quantise(s->y, p->cam_res);
+    s->frames_taken = 0;
+    s->next_frame_step = frame_step(p, 1);
+}
+
+const char *model_check_inputs(const Model *m) {
+    for (int k = 0; k < N_MOTORS; k++) {
+        const MotorInputs *in = &m->u.mot[k];
+        if (in->mode < 0 || in->mode > 2) return "motor mode must be 0, 1 or 2";
+        if (!isfinite(in->current_set) || !isfinite(in->speed_set) || !isfinite(in->fault_slack))
+            return "a motor setpoint is not finite";
+    }
+    return 0;
+}
+
+/* The drive: current command from the mode, voltage limit, closed current loop, power. */
+static void drive_step(const MotorParams *mp, const MotorInputs *in, MotorState *ms, double h) {
+    int mode = in->fault_drive ? 0 : in->mode;
+    double w = ms->speed;
+    double icmd = 0.0;
+    if (mode != 2) ms->integ = 0.0;
+    if (mode == 1) {
+        icmd = clampd(in->current_set, -mp->current_max, mp->current_max);
+    } else if (mode == 2) {
+        double e = clampd(in->speed_set, -mp->speed_max, mp->speed_max) - w;
+        ms->integ = clampd(ms->integ + mp->speed_ki * e * h, -mp->current_max, mp->current_max);
+        icmd = clampd(mp->speed_kp * e + ms->integ, -mp->current_max, mp->current_max);
+    }
+    double back_emf = mp->torque_constant * w;
+    if (mode == 0) {
+        ms->current = 0.0;  /* bridge off: no current, the drive only measures the back-EMF */
+    } else {
+        double vneed = mp->resistance * icmd + back_emf;
+        if (vneed > mp->voltage_max) icmd = (mp->voltage_max - back_emf) / mp->resistance;
+        else if (vneed < -mp->voltage_max) icmd = (-mp->voltage_max - back_emf) / mp->resistance;
+        double a = h / mp->current_tau;
+        ms->current += (icmd - ms->current) * (a > 1.0 ? 1.0 : a);
+    }
+    ms->voltage = mp->resistance * ms->current + back_emf;
+    double power = ms->voltage * ms->current;
+    ms->energy_net += power * h;
+    if (power > 0.0) ms->energy += power * h;
+    ms->copper += mp->resistance * ms->current * ms->current * h;
+}
+
+static void brake_step(const MotorParams *mp, const MotorInputs *in, MotorState *ms, double h) {
+    if (in->brake_coil != ms->coil_seen) {
+        ms->coil_seen = in->brake_coil;
+        ms->brake_timer = 0.0;
+    } else {
+        ms->brake_timer += h;
+    }
+    int want = mp->brake_normally_on ? !ms->coil_seen : ms->coil_seen;
+    if (want != ms->brake_engaged) {
+        double delay = want ? mp->brake_engage_delay : mp->brake_release_delay;
+        if (ms->brake_timer + 1e-12 >= delay) ms->brake_engaged = want;
+    }
+}
+
+/* Winch mechanics at the motor shaft: implicit viscous, implicit Coulomb + brake friction. */
+static void winch_step(const MotorParams *mp, MotorState *ms, double h) {
+    double c = cable_per_rad(mp);
+    double tau_motor = mp->torque_constant * ms->current;
+    double tau_load = -ms->tension * c;
+    double scale = 1.0 / (1.0 + h * mp->friction_viscous / mp->inertia);
+    double w_free = (ms->speed + h / mp->inertia * (tau_motor + tau_load)) * scale;
+    double f_max = mp->friction_coulomb + mp->friction_load_ratio * fabs(tau_load)
+                 + (ms->brake_engaged ? mp->brake_torque : 0.0);
+    double dw = h / mp->inertia * f_max * scale;
+    ms->speed = fabs(w_free) <= dw ? 0.0 : w_free - copysign(dw, w_free);
+    ms->angle += h * ms->speed;
+}
+
+/* Penalty contact along one axis: normal force from overlap and separation speed v_normal,
+ * regularised Coulomb friction along the tangent. */
+static void contact_axis(double overlap, double v_normal, double v_tangent, double k, double c,
+                         double mu, double v_slip, double *f_normal, double *f_tangent) {
+    double fn = k * overlap - c * v_normal;
+    if (fn < 0.0) fn = 0.0;
+    *f_normal = fn;
+    *f_tangent = -mu * fn * sat1(v_tangent / v_slip);
+}
+
+const char *model_step(Model *m, int64_t n) {
+    const Params *p = &m->p;
+    State *s = &m->s;
+    const double h = p->h;
+    for (int64_t i = 0; i < n; i++) {
+        double fx = 0.0, fy = -p->mass * p->g;
+        for (int k = 0; k < N_MOTORS; k++) {
+            MotorState *ms = &s->mot[k];
+            const MotorParams *mp = &p->mot[k];
+            double dx = p->pulley[k][0] - s->x, dy = p->pulley[k][1] - s->y;
+            double d = hypot(dx, dy);
+            double ux = dx / d, uy = dy / d;
+            double c = cable_per_rad(mp);
+            double len = ms->cable0 - c * ms->angle + m->u.mot[k].fault_slack;
+            if (len < 0.01) len = 0.01;
+            ms->cable_len = len;
+            double stretch = d - len;
+            double t = 0.0;
+            if (stretch > 0.0) {
+                double stretch_rate = -(ux * s->vx + uy * s->vy) + c * ms->speed;
+                t = p->cable_ea / len * stretch + p->cable_damping / len * stretch_rate;
+                if (t < 0.0) t = 0.0;
+            }
+            ms->tension = t;
+            fx += t * ux;
+            fy += t * uy;
+        }
+        double fn, ft;
+        s->contact_ground = 0;
+        double pen = p->box_h / 2.0 - s->y;
+        if (pen > 0.0) {
+            contact_axis(pen, s->vy, s->vx, p->k_contact, p->c_contact, p->mu_ground, p->v_slip, &fn, &ft);
+            fy += fn;
+            fx += ft;
+            s->contact_ground = 1;
+        }
+        s->contact_box = 0;
+        double ddx = s->x - p->nb_x, ddy = s->y - p->nb_y;
+        double ox = (p->box_w + p->nb_w) / 2.0 - fabs(ddx);
+        double oy = (p->box_h + p->nb_h) / 2.0 - fabs(ddy);
+        if (ox > 0.0 && oy > 0.0) {
+            s->contact_box = 1;
+            if (ox < oy) {
+                double sx = ddx >= 0.0 ? 1.0 : -1.0;
+                contact_axis(ox, s->vx * sx, s->vy, p->k_contact, p->c_contact, p->mu_box, p->v_slip, &fn, &ft);
+                fx += sx * fn;
+                fy += ft;
+            } else {
+                double sy = ddy >= 0.0 ? 1.0 : -1.0;
+                contact_axis(oy, s->vy * sy, s->vx, p->k_contact, p->c_contact, p->mu_box, p->v_slip, &fn, &ft);
+                fy += sy * fn;
+                fx += ft;
+            }
+        }
+        s->vx += h * fx / p->mass;
+        s->vy += h * fy / p->mass;
+        s->x += h * s->vx;
+        s->y += h * s->vy;
+        for (int k = 0; k < N_MOTORS; k++) {
+            drive_step(&p->mot[k], &m->u.mot[k], &s->mot[k], h);
+            brake_step(&p->mot[k], &m->u.mot[k], &s->mot[k], h);
+            winch_step(&p->mot[k], &s->mot[k], h);
+        }
+        s->steps++;
+        if (s->steps >= s->next_frame_step) {
+            /* the camera sees every slot; a dropout only stops delivery */
+            int64_t slot = s->frames_taken++;
+            s->cam_buf[slot % CAM_BUF][0] = s->x;
+            s->cam_buf[slot % CAM_BUF][1] = s->y;
+            s->next_frame_step = frame_step(p, s->frames_taken + 1);
+            if (!m->u.camera_dropout) {
+                int64_t j = slot - p->cam_latency;
+                if (j < 0) j = 0;
+                s->cam_x = quantise(s->cam_buf[j % CAM_BUF][0], p->cam_res);
+                s->cam_y = quantise(s->cam_buf[j % CAM_BUF][1], p->cam_res);
+                s->cam_frame++;
+            }
+        }
+        if (!(isfinite(s->x) && isfinite(s->y) && isfinite(s->vx) && isfinite(s->vy)))
+            return "box state is not finite (unstable parameters?)";
+        if (fabs(s->x) > 100.0 || fabs(s->y) > 100.0) return "box left the model's domain (|x|,|y| > 100 m)";
+    }
+    for (int k = 0; k < N_MOTORS; k++)
+        if (!(isfinite(s->mot[k].speed) && isfinite(s->mot[k].current) && isfinite(s->mot[k].angle)))
+            return "winch state is not finite (unstable parameters?)";
+    return 0;
+}

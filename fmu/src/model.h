@@ -1,0 +1,81 @@
+/* CableRobotPlant — the plant model's data: parameters, inputs and state in one struct.
+ * Physics in model.c, FMI glue in fmi2glue.c, the value-reference enum and accessors in the
+ * generated variables.h. No global state: everything lives in one Model per instance. */
+#ifndef CABLEROBOT_MODEL_H
+#define CABLEROBOT_MODEL_H
+
+#include <stdint.h>
+
+#define N_MOTORS 3
+#define CAM_BUF 16
+
+typedef struct {
+    double torque_constant, resistance, inertia, gear_ratio, drum_radius;
+    double friction_coulomb, friction_load_ratio, friction_viscous;
+    double current_max, voltage_max, speed_max, speed_kp, speed_ki, current_tau;
+    double brake_torque, brake_engage_delay, brake_release_delay, brake_coil_power;
+    int brake_normally_on;
+} MotorParams;
+
+typedef struct {
+    double mass, x0, y0;
+    double pulley[N_MOTORS][2];
+    double box_w, box_h, nb_x, nb_y, nb_w, nb_h;
+    double cable_ea, cable_damping;
+    double k_contact, c_contact, mu_ground, mu_box, v_slip;
+    MotorParams mot[N_MOTORS];
+    double cam_rate, cam_res;
+    int cam_latency;
+    double h, g;
+} Params;
+
+typedef struct {
+    int mode;
+    double current_set, speed_set;
+    int brake_coil;
+    int fault_drive;
+    double fault_slack;
+} MotorInputs;
+
+typedef struct {
+    MotorInputs mot[N_MOTORS];
+    int camera_dropout;
+} Inputs;
+
+typedef struct {
+    double angle, speed, current, voltage;
+    double integ;             /* speed-loop integrator [A] */
+    double tension, cable_len, cable0;
+    double energy, energy_net, copper;
+    double brake_timer;       /* time since the coil command last changed [s] */
+    int brake_engaged, coil_seen;
+    int prev_mode;
+} MotorState;
+
+typedef struct {
+    double x, y, vx, vy;
+    MotorState mot[N_MOTORS];
+    int contact_ground, contact_box;
+    double cam_x, cam_y;
+    int cam_frame;
+    double cam_buf[CAM_BUF][2];
+    int64_t steps;            /* internal steps taken since initialisation */
+    int64_t next_frame_step;
+    int64_t frames_taken;
+} State;
+
+typedef struct {
+    Params p;
+    Inputs u;
+    State s;
+} Model;
+
+/* model.c */
+void model_set_defaults(Model *m);          /* generated defaults (variables.h) */
+void model_initialize(Model *m);            /* state from parameters */
+/* Advance n internal steps. Returns 0, or a static message when the state is not finite or an
+ * input is impossible (the glue reports it as fmi2Error). */
+const char *model_step(Model *m, int64_t n);
+const char *model_check_inputs(const Model *m);
+
+#endif

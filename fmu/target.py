@@ -1,0 +1,223 @@
+"""The FMU target: the plant FMU instantiated once through fmpy and stepped one scan per advance().
+
+Hot path (every scan): one raw fmi2SetReal/Integer/Boolean call each with preallocated arrays, one
+fmi2DoStep, one fmi2GetReal/Integer/Boolean each. fmpy's convenience wrappers allocate per call.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import tempfile
+from ctypes import c_double, c_int, c_uint, c_void_p
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.logging import addLoggerProxy
+
+from plc.config import CellConfig
+from plc.image import MOTORS, InputImage, MotorFeedback, OutputImage
+from plc.target import Target, TargetError
+
+from .build import ensure_fmu
+from .variables import BY_NAME, VARIABLES, parameter_values, value_reference
+
+FAULT_PLANT = 20  # fault code: the plant FMU refused a step or failed
+
+_IN_REAL = tuple(f"{m}.{f}" for m in MOTORS for f in ("current_set", "speed_set"))
+_IN_INT = tuple(f"{m}.mode" for m in MOTORS)
+_IN_BOOL = tuple(f"{m}.brake_coil" for m in MOTORS)
+_OUT_REAL_MEAS = (
+    *(f"{m}.{f}" for m in MOTORS for f in ("angle", "speed", "current", "voltage")),
+    "camera.x", "camera.y",
+)
+TRUTH_REAL = tuple(v.name for v in VARIABLES if v.causality == "output" and v.name.startswith("truth.")
+                   and v.type == "Real")
+TRUTH_BOOL = ("truth.contact_ground", "truth.contact_box")
+_OUT_REAL = _OUT_REAL_MEAS + TRUTH_REAL
+_OUT_INT = ("camera.frame",)
+_OUT_BOOL = (*(f"{m}.brake_engaged" for m in MOTORS), *TRUTH_BOOL)
+
+
+def _vrs(names: tuple[str, ...]):
+    return (c_uint * len(names))(*(value_reference(n) for n in names))
+
+
+class FmuTarget(Target):
+    name = "fmu"
+    simulated_time = True
+
+    def __init__(self, cfg: CellConfig, fmu_path: Path | None = None):
+        self.cfg = cfg
+        self.fmu_path = ensure_fmu(fmu_path)
+        self._unzipdir: str | None = None
+        self._slave: FMU2Slave | None = None
+        self._k = 0  # scans taken: master time is k * period, never accumulated
+        self._last_log = ""
+        self._faults: dict[str, object] = {}
+        self._cam_frame = -1
+        self._cam_t = 0.0
+        self._frames = 0
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        md = read_model_description(str(self.fmu_path))
+        self._unzipdir = extract(str(self.fmu_path), unzipdir=tempfile.mkdtemp(prefix="cablecell-plant-"))
+        self._slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
+                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
+        self._logger = fmi2CallbackLoggerTYPE(self._on_log)
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = self._logger
+        callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        callbacks.freeMemory = defaultCallbacks.freeMemory
+        addLoggerProxy(ctypes.byref(callbacks))  # formats the C varargs before they reach Python
+        self._callbacks = callbacks
+        self._slave.instantiate(callbacks=callbacks)
+        self._bind_raw()
+        self._initialise()
+
+    def _on_log(self, env, instance, status, category, message, *args):
+        self._last_log = message.decode(errors="replace") if message else ""
+
+    def _bind_raw(self) -> None:
+        dll = self._slave.dll
+        comp = self._slave.component
+        self._comp = c_void_p(comp) if not isinstance(comp, c_void_p) else comp
+        for fname in ("fmi2SetReal", "fmi2GetReal"):
+            fn = getattr(dll, fname)
+            fn.argtypes = [c_void_p, ctypes.POINTER(c_uint), ctypes.c_size_t, ctypes.POINTER(c_double)]
+            fn.restype = c_int
+        for fname in ("fmi2SetInteger", "fmi2GetInteger", "fmi2SetBoolean", "fmi2GetBoolean"):
+            fn = getattr(dll, fname)
+            fn.argtypes = [c_void_p, ctypes.POINTER(c_uint), ctypes.c_size_t, ctypes.POINTER(c_int)]
+            fn.restype = c_int
+        dll.fmi2DoStep.argtypes = [c_void_p, c_double, c_double, c_int]
+        dll.fmi2DoStep.restype = c_int
+        self._set_real, self._get_real = dll.fmi2SetReal, dll.fmi2GetReal
+        self._set_int, self._get_int = dll.fmi2SetInteger, dll.fmi2GetInteger
+        self._set_bool, self._get_bool = dll.fmi2SetBoolean, dll.fmi2GetBoolean
+        self._do_step = dll.fmi2DoStep
+        self._vr_in_real, self._in_real = _vrs(_IN_REAL), (c_double * len(_IN_REAL))()
+        self._vr_in_int, self._in_int = _vrs(_IN_INT), (c_int * len(_IN_INT))()
+        self._vr_in_bool, self._in_bool = _vrs(_IN_BOOL), (c_int * len(_IN_BOOL))()
+        self._vr_out_real, self._out_real = _vrs(_OUT_REAL), (c_double * len(_OUT_REAL))()
+        self._vr_out_int, self._out_int = _vrs(_OUT_INT), (c_int * len(_OUT_INT))()
+        self._vr_out_bool, self._out_bool = _vrs(_OUT_BOOL), (c_int * len(_OUT_BOOL))()
+
+    def _initialise(self) -> None:
+        s = self._slave
+        s.setupExperiment(startTime=0.0)
+        params = parameter_values(self.cfg)
+        reals = [(value_reference(n), float(v)) for n, v in params.items() if BY_NAME[n].type == "Real"]
+        ints = [(value_reference(n), int(v)) for n, v in params.items() if BY_NAME[n].type == "Integer"]
+        bools = [(value_reference(n), bool(v)) for n, v in params.items() if BY_NAME[n].type == "Boolean"]
+        s.setReal([vr for vr, _ in reals], [v for _, v in reals])
+        s.setInteger([vr for vr, _ in ints], [v for _, v in ints])
+        s.setBoolean([vr for vr, _ in bools], [v for _, v in bools])
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        self._k = 0
+        self._cam_frame = -1
+        self._cam_t = 0.0
+        self._frames = 0
+        self._fetch()
+
+    def reset_scenario(self) -> None:
+        """Back to the start position: fmi2Reset and initialise again (same instance, same library)."""
+        self._slave.reset()
+        for name, value in self._faults.items():
+            self._faults[name] = False if isinstance(value, bool) else 0.0
+        self._initialise()
+
+    def close(self) -> None:
+        if self._slave is not None:
+            try:
+                self._slave.terminate()
+            finally:
+                self._slave.freeInstance()
+                self._slave = None
+        if self._unzipdir:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            self._unzipdir = None
+
+    # -- the scan ----------------------------------------------------------------------------
+    def _fetch(self) -> None:
+        comp = self._comp
+        if (self._get_real(comp, self._vr_out_real, len(_OUT_REAL), self._out_real)
+                or self._get_int(comp, self._vr_out_int, 1, self._out_int)
+                or self._get_bool(comp, self._vr_out_bool, len(_OUT_BOOL), self._out_bool)):
+            raise TargetError(f"plant FMU get failed: {self._last_log}", FAULT_PLANT)
+
+    def read(self) -> InputImage:
+        r = self._out_real
+        b = self._out_bool
+        t = self._k * self.cfg.scan.period_s
+        frame = self._out_int[0]
+        if frame != self._cam_frame:
+            if self._cam_frame >= 0:
+                self._frames += frame - self._cam_frame
+            self._cam_frame = frame
+            self._cam_t = t
+        return InputImage(
+            t,
+            MotorFeedback(r[0], r[1], r[2], r[3], bool(b[0])),
+            MotorFeedback(r[4], r[5], r[6], r[7], bool(b[1])),
+            MotorFeedback(r[8], r[9], r[10], r[11], bool(b[2])),
+            r[12], r[13], frame, t - self._cam_t,
+        )
+
+    def write(self, out: OutputImage) -> None:
+        t, l, rt = out.top, out.left, out.right
+        ir, ii, ib = self._in_real, self._in_int, self._in_bool
+        ir[0], ir[1], ir[2], ir[3], ir[4], ir[5] = (t.current_set_A, t.speed_set_rad_s, l.current_set_A,
+                                                    l.speed_set_rad_s, rt.current_set_A, rt.speed_set_rad_s)
+        ii[0], ii[1], ii[2] = t.mode, l.mode, rt.mode
+        ib[0], ib[1], ib[2] = t.brake_coil, l.brake_coil, rt.brake_coil
+        comp = self._comp
+        if (self._set_real(comp, self._vr_in_real, 6, ir) or self._set_int(comp, self._vr_in_int, 3, ii)
+                or self._set_bool(comp, self._vr_in_bool, 3, ib)):
+            raise TargetError(f"plant FMU rejected the outputs: {self._last_log}", FAULT_PLANT)
+
+    def advance(self, period_s: float) -> None:
+        t0 = self._k * period_s
+        status = self._do_step(self._comp, t0, period_s, 1)
+        if status:
+            raise TargetError(f"plant FMU step at t={t0:.4f} s failed (status {status}): {self._last_log}",
+                              FAULT_PLANT)
+        self._k += 1
+        self._fetch()
+
+    # -- truth, counters, faults ---------------------------------------------------------------
+    def truth_names(self) -> tuple[str, ...]:
+        return TRUTH_REAL + TRUTH_BOOL
+
+    def truth_row(self) -> tuple:
+        r, b = self._out_real, self._out_bool
+        n0 = len(_OUT_REAL_MEAS)
+        return (*r[n0:], b[3], b[4])
+
+    def truth(self) -> dict[str, float]:
+        return dict(zip(self.truth_names(), self.truth_row(), strict=True))
+
+    def io_counters(self) -> dict[str, int]:
+        return {"can_tx": 0, "can_rx": 0, "ads_round_trips": 0, "camera_frames": self._frames}
+
+    def inject(self, kind: str, where: str | None, active: bool) -> bool:
+        """Plant faults: drive_fault:M, cable_slack:M (a length slips off the drum), camera_dropout."""
+        if kind == "drive_fault" and where in MOTORS:
+            self._slave.setBoolean([value_reference(f"fault.drive_{where}")], [active])
+        elif kind == "cable_slack" and where in MOTORS:
+            self._slave.setReal([value_reference(f"fault.slack_{where}")], [0.05 if active else 0.0])
+        elif kind == "camera_dropout":
+            self._slave.setBoolean([value_reference("fault.camera_dropout")], [active])
+        else:
+            return False
+        self._faults[f"{kind}:{where}"] = active
+        return True
+
+    def set_inputs(self, values: dict[str, float | bool | int]) -> None:
+        """Set arbitrary FMU inputs by name (tests)."""
+        for name, value in values.items():
+            var = BY_NAME[name]
+            getattr(self._slave, f"set{var.type}")([value_reference(name)], [value])

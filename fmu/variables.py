@@ -1,0 +1,181 @@
+"""Every FMU variable in one table: name, type, causality, the C field that holds it, its default.
+
+This table is the only place the variables are listed. The build generates from it the C value
+reference enum and accessors (`variables.h`) and `modelDescription.xml`; parameter defaults are
+read from the validated config (config/robot.yaml is the single source of truth).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from plc.config import CellConfig
+
+MOTORS = ("top", "left", "right")
+
+
+@dataclass(frozen=True)
+class Var:
+    name: str
+    type: str  # Real | Integer | Boolean
+    causality: str  # parameter | input | output
+    c_field: str  # C lvalue relative to the Model struct `m`
+    description: str
+    unit: str = ""
+    config_key: str = ""  # dotted path into the config for parameter defaults, "[i]" for vectors
+    start: float | int | bool | None = None  # inputs
+
+
+_MOTOR_PARAMS = (
+    ("torque_constant_Nm_A", "torque_constant", "N.m/A", "motor torque constant kT = kE"),
+    ("resistance_ohm", "resistance", "Ohm", "phase resistance incl. drive and wiring"),
+    ("inertia_kgm2", "inertia", "kg.m2", "rotor inertia with what the shaft carries"),
+    ("gear_ratio", "gear_ratio", "1", "gear reduction motor:drum"),
+    ("drum_radius_m", "drum_radius", "m", "drum (shaft) radius the cable winds on"),
+    ("friction_coulomb_Nm", "friction_coulomb", "N.m", "Coulomb friction at the motor, unloaded"),
+    ("friction_load_ratio", "friction_load_ratio", "1", "load-dependent friction per N.m of cable torque"),
+    ("friction_viscous_Nms", "friction_viscous", "N.m.s/rad", "viscous friction at the motor"),
+    ("current_max_A", "current_max", "A", "drive current limit"),
+    ("voltage_max_V", "voltage_max", "V", "drive voltage limit"),
+    ("speed_max_rad_s", "speed_max", "rad/s", "drive speed setpoint limit"),
+    ("speed_kp_A_s", "speed_kp", "A.s/rad", "drive speed loop proportional gain"),
+    ("speed_ki_A", "speed_ki", "A/rad", "drive speed loop integral gain"),
+    ("current_time_constant_s", "current_tau", "s", "closed current loop time constant"),
+    ("brake_holding_torque_Nm", "brake_torque", "N.m", "brake holding torque at the motor"),
+    ("brake_engage_delay_s", "brake_engage_delay", "s", "brake engage delay"),
+    ("brake_release_delay_s", "brake_release_delay", "s", "brake release delay"),
+    ("brake_coil_power_W", "brake_coil_power", "W", "brake coil power while energised"),
+)
+
+
+def _table() -> tuple[Var, ...]:
+    v: list[Var] = []
+    # inputs
+    for k, m in enumerate(MOTORS):
+        v += [
+            Var(f"{m}.mode", "Integer", "input", f"u.mot[{k}].mode",
+                "0 disabled, 1 current control, 2 velocity control", start=0),
+            Var(f"{m}.current_set", "Real", "input", f"u.mot[{k}].current_set",
+                "current setpoint, positive reels the cable in (mode 1)", "A", start=0.0),
+            Var(f"{m}.speed_set", "Real", "input", f"u.mot[{k}].speed_set",
+                "shaft speed setpoint, positive reels in (mode 2)", "rad/s", start=0.0),
+            Var(f"{m}.brake_coil", "Boolean", "input", f"u.mot[{k}].brake_coil",
+                "brake coil energised (releases a normally-on brake)", start=False),
+            Var(f"fault.drive_{m}", "Boolean", "input", f"u.mot[{k}].fault_drive",
+                "fault injection: the drive trips (no torque until cleared)", start=False),
+            Var(f"fault.slack_{m}", "Real", "input", f"u.mot[{k}].fault_slack",
+                "fault injection: cable length slipped off the drum", "m", start=0.0),
+        ]
+    v.append(Var("fault.camera_dropout", "Boolean", "input", "u.camera_dropout",
+                 "fault injection: the camera delivers no frames", start=False))
+    # outputs
+    for k, m in enumerate(MOTORS):
+        v += [
+            Var(f"{m}.angle", "Real", "output", f"s.mot[{k}].angle", "shaft angle, positive reels in", "rad"),
+            Var(f"{m}.speed", "Real", "output", f"s.mot[{k}].speed", "shaft speed, positive reels in", "rad/s"),
+            Var(f"{m}.current", "Real", "output", f"s.mot[{k}].current", "motor current as the drive reports", "A"),
+            Var(f"{m}.voltage", "Real", "output", f"s.mot[{k}].voltage", "terminal voltage as the drive reports", "V"),
+            Var(f"{m}.brake_engaged", "Boolean", "output", f"s.mot[{k}].brake_engaged",
+                "brake holding (after its delays)"),
+        ]
+    v += [
+        Var("camera.x", "Real", "output", "s.cam_x", "tracked box x (sampled, quantised, delayed)", "m"),
+        Var("camera.y", "Real", "output", "s.cam_y", "tracked box y (sampled, quantised, delayed)", "m"),
+        Var("camera.frame", "Integer", "output", "s.cam_frame", "increments with every new frame"),
+        Var("truth.x", "Real", "output", "s.x", "box centre x (ground truth)", "m"),
+        Var("truth.y", "Real", "output", "s.y", "box centre y (ground truth)", "m"),
+        Var("truth.vx", "Real", "output", "s.vx", "box velocity x (ground truth)", "m/s"),
+        Var("truth.vy", "Real", "output", "s.vy", "box velocity y (ground truth)", "m/s"),
+    ]
+    for k, m in enumerate(MOTORS):
+        v += [
+            Var(f"truth.tension_{m}", "Real", "output", f"s.mot[{k}].tension", "cable tension, 0 when slack", "N"),
+            Var(f"truth.energy_{m}", "Real", "output", f"s.mot[{k}].energy",
+                "consumed electrical energy (positive part of V*I)", "J"),
+            Var(f"truth.energy_net_{m}", "Real", "output", f"s.mot[{k}].energy_net",
+                "net electrical energy (V*I, regeneration counted)", "J"),
+            Var(f"truth.copper_{m}", "Real", "output", f"s.mot[{k}].copper", "copper loss energy R*I^2", "J"),
+            Var(f"truth.cable_{m}", "Real", "output", f"s.mot[{k}].cable_len",
+                "unstretched free cable length", "m"),
+        ]
+    v += [
+        Var("truth.contact_ground", "Boolean", "output", "s.contact_ground", "box touches the ground"),
+        Var("truth.contact_box", "Boolean", "output", "s.contact_box", "box touches the neighbour box"),
+    ]
+    # parameters
+    v += [
+        Var("payload.mass", "Real", "parameter", "p.mass", "box mass", "kg", "payload.mass"),
+        Var("payload.x0", "Real", "parameter", "p.x0", "start centre x", "m", "payload.x0"),
+        Var("payload.y0", "Real", "parameter", "p.y0", "start centre y", "m", "payload.y0"),
+    ]
+    for k, m in enumerate(MOTORS):
+        v.append(Var(f"geometry.pulley_{m}_x", "Real", "parameter", f"p.pulley[{k}][0]",
+                     f"{m} cable exit point x", "m", f"geometry.pulley_{m}_m[0]"))
+        v.append(Var(f"geometry.pulley_{m}_y", "Real", "parameter", f"p.pulley[{k}][1]",
+                     f"{m} cable exit point y", "m", f"geometry.pulley_{m}_m[1]"))
+    v += [
+        Var("box.width", "Real", "parameter", "p.box_w", "box width", "m", "box.width_m"),
+        Var("box.height", "Real", "parameter", "p.box_h", "box height", "m", "box.height_m"),
+        Var("neighbour.x", "Real", "parameter", "p.nb_x", "neighbour centre x", "m", "neighbour.centre_m[0]"),
+        Var("neighbour.y", "Real", "parameter", "p.nb_y", "neighbour centre y", "m", "neighbour.centre_m[1]"),
+        Var("neighbour.width", "Real", "parameter", "p.nb_w", "neighbour width", "m", "neighbour.width_m"),
+        Var("neighbour.height", "Real", "parameter", "p.nb_h", "neighbour height", "m", "neighbour.height_m"),
+        Var("cable.ea", "Real", "parameter", "p.cable_ea", "cable axial stiffness E*A", "N", "cable.ea_N"),
+        Var("cable.damping", "Real", "parameter", "p.cable_damping",
+            "cable damping times length", "N.s", "cable.damping_Ns"),
+        Var("contact.stiffness", "Real", "parameter", "p.k_contact", "contact stiffness", "N/m",
+            "contact.stiffness_N_m"),
+        Var("contact.damping", "Real", "parameter", "p.c_contact", "contact damping", "N.s/m",
+            "contact.damping_Ns_m"),
+        Var("contact.friction_ground", "Real", "parameter", "p.mu_ground", "friction with the ground", "1",
+            "contact.friction_ground"),
+        Var("contact.friction_box", "Real", "parameter", "p.mu_box", "friction with the neighbour", "1",
+            "contact.friction_box"),
+        Var("contact.slip_speed", "Real", "parameter", "p.v_slip", "friction regularisation speed", "m/s",
+            "contact.slip_speed_m_s"),
+    ]
+    for k, m in enumerate(MOTORS):
+        for key, field, unit, desc in _MOTOR_PARAMS:
+            v.append(Var(f"{m}.{field}", "Real", "parameter", f"p.mot[{k}].{field}", desc, unit,
+                         f"motors.{m}.{key}"))
+        v.append(Var(f"{m}.brake_normally_on", "Boolean", "parameter", f"p.mot[{k}].brake_normally_on",
+                     "brake holds when its coil is off", "", f"motors.{m}.brake_normally_on"))
+    v += [
+        Var("camera.rate", "Real", "parameter", "p.cam_rate", "camera frame rate", "Hz", "camera.rate_hz"),
+        Var("camera.resolution", "Real", "parameter", "p.cam_res", "camera quantisation", "m",
+            "camera.resolution_m"),
+        Var("camera.latency_frames", "Integer", "parameter", "p.cam_latency", "camera latency in frames", "",
+            "camera.latency_frames"),
+        Var("plant.step", "Real", "parameter", "p.h", "internal fixed step", "s", "plant.step_s"),
+        Var("plant.gravity", "Real", "parameter", "p.g", "gravity", "m/s2", "plant.gravity_m_s2"),
+    ]
+    return tuple(v)
+
+
+VARIABLES: tuple[Var, ...] = _table()
+BY_NAME: dict[str, Var] = {var.name: var for var in VARIABLES}
+
+
+def value_reference(name: str) -> int:
+    """Value references are the positions in the table (stable as long as the table is)."""
+    return _VR[name]
+
+
+_VR = {var.name: i for i, var in enumerate(VARIABLES)}
+
+
+def config_value(cfg: CellConfig, key: str) -> float | int | bool:
+    """Read `a.b.c` or `a.b.c[i]` from the validated config."""
+    index = None
+    if key.endswith("]"):
+        key, idx = key[:-1].split("[")
+        index = int(idx)
+    node = cfg
+    for part in key.split("."):
+        node = getattr(node, part)
+    return node[index] if index is not None else node
+
+
+def parameter_values(cfg: CellConfig) -> dict[str, float | int | bool]:
+    """Every parameter's value for this config (what the runtime sets before initialisation)."""
+    return {v.name: config_value(cfg, v.config_key) for v in VARIABLES if v.causality == "parameter"}

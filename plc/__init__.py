@@ -1,0 +1,1 @@
+"""cablecell: the cell controller (scan-cycle runtime and PLC program)."""

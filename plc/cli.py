@@ -1,0 +1,83 @@
+"""`cablecell` command line: build-fmu, run, compare, serve."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .config import ConfigError, load_config
+
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="YAML overlay on the default config/ files")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one config value by its dotted path (repeatable)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="cablecell", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    b = sub.add_parser("build-fmu", help="compile the plant FMU from fmu/ sources")
+    b.add_argument("--out", type=Path, help="where to write CableRobotPlant.fmu (default build/)")
+
+    r = sub.add_parser("run", help="one pick-and-place cycle; writes a run directory")
+    r.add_argument("--controller", choices=("swing", "ptp"), default="swing")
+    r.add_argument("--target", choices=("fmu", "virtual", "hw"), default="fmu")
+    r.add_argument("--out", type=Path, help="run directory (default runs/<controller>-<target>)")
+    r.add_argument("--inject", action="append", default=[], metavar="KIND[:WHERE]@T[+DURATION]")
+    r.add_argument("--can-log", type=Path, help="record every CAN frame (virtual/hw)")
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    _add_config_args(r)
+
+    c = sub.add_parser("compare", help="run swing and PTP on the same config; write the comparison")
+    c.add_argument("--out", type=Path, help="output directory (default runs/compare)")
+    c.add_argument("--quiet", action="store_true")
+    _add_config_args(c)
+
+    s = sub.add_parser("serve", help="run the cell continuously, commanded over Modbus TCP")
+    s.add_argument("--target", choices=("fmu", "virtual", "hw"), default="fmu")
+    s.add_argument("--modbus", metavar="HOST:PORT", help="listen address (default from config/line.yaml)")
+    s.add_argument("--pace", type=float, default=1.0, metavar="REALTIME_FACTOR")
+    s.add_argument("--inject", action="append", default=[], metavar="KIND[:WHERE]@T[+DURATION]")
+    s.add_argument("--can-log", type=Path)
+    s.add_argument("--state-dir", type=Path, help="where cycle counters persist (default runs/serve)")
+    s.add_argument("--max-cycles", type=int, default=0, help="stop after this many cycles (0: never)")
+    _add_config_args(s)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "build-fmu":
+            from fmu.build import build_fmu
+
+            cfg = load_config()
+            path = build_fmu(args.out, cfg)
+            print(f"built {path}")
+            return EXIT_OK
+        cfg = load_config(args.config, args.overrides)
+    except ConfigError as exc:
+        print(f"cablecell: config error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.command == "run":
+        from .app import run_command
+
+        return run_command(cfg, args)
+    if args.command == "compare":
+        from .app import compare_command
+
+        return compare_command(cfg, args)
+    if args.command == "serve":
+        from .app import serve_command
+
+        return serve_command(cfg, args)
+    return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

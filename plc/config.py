@@ -1,0 +1,317 @@
+"""Configuration: YAML files → one validated, frozen tree, loaded once at start-up.
+
+Defaults are config/robot.yaml, config/task.yaml, config/line.yaml (and config/cell.yaml for the
+real cell). `--config FILE` overlays any subset of keys; `--set a.b=v` overrides single values.
+Every error names its dotted key.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Annotated, Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_FILES = ("robot.yaml", "task.yaml", "line.yaml", "cell.yaml")
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+Vec2 = tuple[float, float]
+
+
+class ConfigError(Exception):
+    """A bad configuration value; `key` is the dotted path."""
+
+    def __init__(self, key: str, message: str):
+        super().__init__(f"{key}: {message}")
+        self.key = key
+        self.message = message
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=False)
+
+
+class Geometry(_Frozen):
+    pulley_top_m: Vec2
+    pulley_left_m: Vec2
+    pulley_right_m: Vec2
+    workspace_x_m: Vec2
+    workspace_y_m: Vec2
+
+
+class BoxShape(_Frozen):
+    width_m: Pos
+    height_m: Pos
+
+
+class Neighbour(_Frozen):
+    centre_m: Vec2
+    width_m: Pos
+    height_m: Pos
+
+
+class Cable(_Frozen):
+    ea_N: Pos
+    damping_Ns: NonNeg
+    break_load_N: Pos
+
+
+class Contact(_Frozen):
+    stiffness_N_m: Pos
+    damping_Ns_m: NonNeg
+    friction_ground: NonNeg
+    friction_box: NonNeg
+    slip_speed_m_s: Pos
+
+
+class Motor(_Frozen):
+    torque_constant_Nm_A: Pos
+    resistance_ohm: Pos
+    inertia_kgm2: Pos
+    gear_ratio: Pos
+    drum_radius_m: Pos
+    friction_coulomb_Nm: NonNeg
+    friction_load_ratio: NonNeg
+    friction_viscous_Nms: NonNeg
+    current_max_A: Pos
+    voltage_max_V: Pos
+    speed_max_rad_s: Pos
+    speed_kp_A_s: NonNeg
+    speed_ki_A: NonNeg
+    current_time_constant_s: Pos
+    brake_holding_torque_Nm: NonNeg
+    brake_engage_delay_s: NonNeg
+    brake_release_delay_s: NonNeg
+    brake_normally_on: bool
+    brake_coil_power_W: NonNeg
+
+    @property
+    def cable_m_per_rad(self) -> float:
+        """Cable length per motor shaft radian."""
+        return self.drum_radius_m / self.gear_ratio
+
+
+class Motors(_Frozen):
+    top: Motor
+    left: Motor
+    right: Motor
+
+
+class Camera(_Frozen):
+    rate_hz: Annotated[float, Field(gt=0, le=10000)]
+    resolution_m: NonNeg
+    latency_frames: Annotated[int, Field(ge=0, le=10)]
+
+
+class Plant(_Frozen):
+    step_s: Annotated[float, Field(gt=0, le=1e-3)]
+    gravity_m_s2: Pos
+
+
+class Payload(_Frozen):
+    mass: Annotated[float, Field(gt=0, le=100)]
+    x0: float
+    y0: float
+
+
+class Task(_Frozen):
+    target_x: float
+    lift_height: Pos
+    timeout_s: Pos
+
+
+class Scan(_Frozen):
+    period_s: Annotated[float, Field(ge=1e-4, le=0.02)]
+    watchdog_overruns: Annotated[int, Field(ge=1)]
+    trace_flush_s: Pos
+
+
+class Controller(_Frozen):
+    startup_s: NonNeg
+    lift_speed_m_s: Pos
+    accel_m_s2: Pos
+    position_gain_1_s: NonNeg
+    tension_current_A: NonNeg
+    swing_tension_current_A: NonNeg
+    apex_speed_m_s: Pos
+    drop_band_m: Pos
+    drop_offset_m: float
+    impact_current_A: Pos
+    impact_filter_s: Pos
+    clearance_m: Pos
+    clear_speed_m_s: Pos
+    contact_still_s: Pos
+    contact_speed_m_s: Pos
+    place_speed_m_s: Pos
+    ground_margin_m: Pos
+
+
+class Ptp(_Frozen):
+    accel_fraction: Annotated[float, Field(gt=0, le=0.5)]
+    hover_m: NonNeg
+    position_gain_1_s: NonNeg
+
+
+class Limits(_Frozen):
+    camera_stale_s: Pos
+    drive_stale_s: Pos
+    tension_max_N: Pos
+    slack_m: Pos
+    state_timeout_factor: Annotated[float, Field(gt=1)]
+
+
+class Line(_Frozen):
+    host: str
+    port: Annotated[int, Field(ge=1, le=65535)]
+    device_id: Annotated[int, Field(ge=0, le=247)]
+    heartbeat_timeout_s: Pos
+    cell_heartbeat_s: Pos
+
+
+class CellConfig(_Frozen):
+    """The whole validated configuration."""
+
+    geometry: Geometry
+    box: BoxShape
+    neighbour: Neighbour
+    cable: Cable
+    contact: Contact
+    motors: Motors
+    camera: Camera
+    plant: Plant
+    payload: Payload
+    task: Task
+    scan: Scan
+    controller: Controller
+    ptp: Ptp
+    limits: Limits
+    line: Line
+    cell: dict[str, Any] = Field(default_factory=dict)  # real-cell I/O map, validated by hw/
+
+    @model_validator(mode="after")
+    def _scenario_is_consistent(self) -> CellConfig:
+        ws_x, ws_y = self.geometry.workspace_x_m, self.geometry.workspace_y_m
+        if not ws_x[0] < self.payload.x0 < ws_x[1]:
+            raise _Keyed("payload.x0", f"{self.payload.x0} m is outside the workspace x {list(ws_x)}")
+        if not ws_x[0] < self.task.target_x < ws_x[1]:
+            raise _Keyed("task.target_x", f"{self.task.target_x} m is outside the workspace x {list(ws_x)}")
+        if not self.payload.y0 - self.box.height_m / 2 >= -1e-9:
+            raise _Keyed("payload.y0", "the box would start below the ground")
+        if not self.lift_clearance_ok():
+            raise _Keyed("task.lift_height", "the box would not clear the neighbour box at this height")
+        if self.plant.step_s > self.scan.period_s:
+            raise _Keyed("plant.step_s", "must not exceed scan.period_s")
+        ratio = self.scan.period_s / self.plant.step_s
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise _Keyed("scan.period_s", f"must be a whole multiple of plant.step_s ({self.plant.step_s})")
+        return self
+
+    def lift_clearance_ok(self) -> bool:
+        top = self.geometry.pulley_top_m
+        radius = ((self.payload.x0 - top[0]) ** 2 + (self.task.lift_height - top[1]) ** 2) ** 0.5
+        lowest_centre = top[1] - radius
+        neighbour_top = self.neighbour.centre_m[1] + self.neighbour.height_m / 2
+        return lowest_centre - self.box.height_m / 2 > neighbour_top + 0.02
+
+
+class _Keyed(ValueError):
+    def __init__(self, key: str, message: str):
+        super().__init__(message)
+        self.key = key
+
+
+def _merge(base: dict, over: dict, path: str = "") -> dict:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value, f"{path}{key}.")
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(str(path), "file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(str(path), f"not valid YAML: {exc}".splitlines()[0]) from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(str(path), "top level must be a mapping")
+    return data
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """`a.b.c=value` → (['a','b','c'], parsed YAML value)."""
+    if "=" not in text:
+        raise ConfigError(text, "override must look like key=value")
+    key, raw = text.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise ConfigError(key, "empty key segment")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return parts, value
+
+
+def _apply_override(tree: dict, parts: list[str], value: Any) -> None:
+    node = tree
+    for i, part in enumerate(parts[:-1]):
+        nxt = node.get(part)
+        if not isinstance(nxt, dict):
+            raise ConfigError(".".join(parts[: i + 1]), "unknown key")
+        node = nxt
+    if parts[-1] not in node:
+        raise ConfigError(".".join(parts), "unknown key")
+    node[parts[-1]] = value
+
+
+def raw_defaults(config_dir: Path = CONFIG_DIR) -> dict:
+    tree: dict = {}
+    for name in DEFAULT_FILES:
+        path = config_dir / name
+        if path.exists():
+            tree = _merge(tree, _read_yaml(path))
+    return tree
+
+
+def load_config(
+    overlay: str | Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    config_dir: Path = CONFIG_DIR,
+) -> CellConfig:
+    """Defaults ← overlay file ← `key=value` overrides, validated once."""
+    tree = raw_defaults(config_dir)
+    if overlay is not None:
+        tree = _merge(tree, _read_yaml(Path(overlay)))
+    for text in overrides:
+        parts, value = parse_override(text)
+        _apply_override(tree, parts, value)
+    return validate(tree)
+
+
+def validate(tree: dict) -> CellConfig:
+    try:
+        return CellConfig.model_validate(tree)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"] if not isinstance(p, int) or True)
+        ctx = err.get("ctx", {})
+        inner = ctx.get("error") if isinstance(ctx, dict) else None
+        if isinstance(inner, _Keyed):
+            raise ConfigError(inner.key, str(inner)) from None
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif err["type"] == "missing":
+            msg = "missing key"
+        raise ConfigError(loc or "<root>", msg) from None

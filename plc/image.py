@@ -1,0 +1,98 @@
+"""The process image: what the program reads each scan and what it writes.
+
+Only what a real cell measures is here (encoders, currents, voltages, brake state, camera); the
+plant's ground truth never enters the input image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+MOTORS = ("top", "left", "right")
+
+
+class DriveMode(IntEnum):
+    DISABLED = 0  # no torque, no drive power
+    CURRENT = 1
+    VELOCITY = 2
+
+
+@dataclass(frozen=True, slots=True)
+class MotorFeedback:
+    """One drive's telemetry. Positive angle/speed/current reel the cable in."""
+
+    angle_rad: float
+    speed_rad_s: float
+    current_A: float
+    voltage_V: float  # V·I is the electrical power the energy meter integrates
+    brake_engaged: bool
+    age_s: float = 0.0  # age of this telemetry (real/virtual cell); 0 when sampled synchronously
+    fault: bool = False  # the drive reports a fault
+
+
+@dataclass(frozen=True, slots=True)
+class InputImage:
+    t_s: float
+    top: MotorFeedback
+    left: MotorFeedback
+    right: MotorFeedback
+    camera_x_m: float
+    camera_y_m: float
+    camera_frame: int
+    camera_age_s: float  # time since the last new frame arrived
+    io_fault: int = 0  # a communication fault code seen by the target (0 none)
+
+    def motor(self, name: str) -> MotorFeedback:
+        return getattr(self, name)
+
+
+@dataclass(frozen=True, slots=True)
+class MotorCommand:
+    mode: DriveMode = DriveMode.DISABLED
+    current_set_A: float = 0.0
+    speed_set_rad_s: float = 0.0
+    brake_coil: bool = False  # energised: a normally-on brake is released
+
+
+SAFE_COMMAND = MotorCommand()  # drive disabled, coil off: the normally-on brake holds
+
+
+@dataclass(frozen=True, slots=True)
+class OutputImage:
+    top: MotorCommand = SAFE_COMMAND
+    left: MotorCommand = SAFE_COMMAND
+    right: MotorCommand = SAFE_COMMAND
+
+    def motor(self, name: str) -> MotorCommand:
+        return getattr(self, name)
+
+
+SAFE_OUTPUT = OutputImage()
+
+INPUT_COLUMNS = (
+    "t",
+    *(f"{m}.{f}" for m in MOTORS for f in ("angle", "speed", "current", "voltage", "brake_engaged")),
+    "camera.x", "camera.y", "camera.frame", "camera.age",
+)
+OUTPUT_COLUMNS = tuple(f"{m}.{f}" for m in MOTORS for f in ("mode", "current_set", "speed_set", "brake_coil"))
+
+
+def input_row(img: InputImage) -> tuple:
+    t, l, r = img.top, img.left, img.right
+    return (
+        img.t_s,
+        t.angle_rad, t.speed_rad_s, t.current_A, t.voltage_V, int(t.brake_engaged),
+        l.angle_rad, l.speed_rad_s, l.current_A, l.voltage_V, int(l.brake_engaged),
+        r.angle_rad, r.speed_rad_s, r.current_A, r.voltage_V, int(r.brake_engaged),
+        img.camera_x_m, img.camera_y_m, img.camera_frame, img.camera_age_s,
+    )
+
+
+def output_row(out: OutputImage) -> tuple:
+    t, l, r = out.top, out.left, out.right
+    return (
+        int(t.mode), t.current_set_A, t.speed_set_rad_s, int(t.brake_coil),
+        int(l.mode), l.current_set_A, l.speed_set_rad_s, int(l.brake_coil),
+        int(r.mode), r.current_set_A, r.speed_set_rad_s, int(r.brake_coil),
+    )

@@ -1,0 +1,63 @@
+"""The target: the one small interface between the program and a cell (FMU, virtual, real).
+
+A scan calls read() → (program) → write() → advance(). The program never knows which target it
+runs on; the runtime decides whether time is simulated (advance steps the plant) or paced to the
+wall clock (advance returns at once and the runtime sleeps to the next deadline).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+from .image import InputImage, OutputImage
+
+
+class TargetError(RuntimeError):
+    """The target cannot go on (a protocol or plant failure); `code` is the fault code."""
+
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+class Target(ABC):
+    name: str = "abstract"
+    simulated_time: bool = False  # True: advance() moves time (co-simulation); False: wall clock
+
+    @abstractmethod
+    def start(self) -> None:
+        """Connect / instantiate; the first read() must then succeed."""
+
+    @abstractmethod
+    def read(self) -> InputImage:
+        """A consistent snapshot of everything measured."""
+
+    @abstractmethod
+    def write(self, out: OutputImage) -> None:
+        """Apply one scan's outputs."""
+
+    @abstractmethod
+    def advance(self, period_s: float) -> None:
+        """Let one scan period pass (simulated targets step the plant here)."""
+
+    def close(self) -> None:
+        """Leave the cell safe (drives disabled, coils off) and release resources."""
+
+    def reset_scenario(self) -> None:
+        """Put the box back at its start position (simulated targets; the real cell cannot)."""
+        raise NotImplementedError(f"{self.name} cannot reset the scenario")
+
+    def truth(self) -> dict[str, float] | None:
+        """Ground truth for traces and reports only (simulated targets), never for control."""
+        return None
+
+    def truth_names(self) -> tuple[str, ...]:
+        return ()
+
+    def io_counters(self) -> dict[str, int]:
+        """Protocol traffic: can_tx, can_rx, ads_round_trips, camera_frames."""
+        return {"can_tx": 0, "can_rx": 0, "ads_round_trips": 0, "camera_frames": 0}
+
+    def inject(self, kind: str, where: str | None, active: bool) -> bool:
+        """Switch an injected fault on/off; False when this target cannot inject `kind`."""
+        return False

@@ -17,13 +17,13 @@ from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2Ca
 from fmpy.logging import addLoggerProxy
 
 from plc.config import CellConfig
+from plc.faults import FaultCode
 from plc.image import MOTORS, InputImage, MotorFeedback, OutputImage
 from plc.target import Target, TargetError
 
 from .build import ensure_fmu
 from .variables import BY_NAME, VARIABLES, parameter_values, value_reference
 
-FAULT_PLANT = 20  # fault code: the plant FMU refused a step or failed
 
 _IN_REAL = tuple(f"{m}.{f}" for m in MOTORS for f in ("current_set", "speed_set"))
 _IN_INT = tuple(f"{m}.mode" for m in MOTORS)
@@ -147,7 +147,7 @@ class FmuTarget(Target):
         if (self._get_real(comp, self._vr_out_real, len(_OUT_REAL), self._out_real)
                 or self._get_int(comp, self._vr_out_int, 1, self._out_int)
                 or self._get_bool(comp, self._vr_out_bool, len(_OUT_BOOL), self._out_bool)):
-            raise TargetError(f"plant FMU get failed: {self._last_log}", FAULT_PLANT)
+            raise TargetError(f"plant FMU get failed: {self._last_log}", FaultCode.PLANT)
 
     def read(self) -> InputImage:
         r = self._out_real
@@ -161,9 +161,9 @@ class FmuTarget(Target):
             self._cam_t = t
         return InputImage(
             t,
-            MotorFeedback(r[0], r[1], r[2], r[3], bool(b[0])),
-            MotorFeedback(r[4], r[5], r[6], r[7], bool(b[1])),
-            MotorFeedback(r[8], r[9], r[10], r[11], bool(b[2])),
+            MotorFeedback(r[0], r[1], r[2], r[3], r[3] * r[2], bool(b[0])),
+            MotorFeedback(r[4], r[5], r[6], r[7], r[7] * r[6], bool(b[1])),
+            MotorFeedback(r[8], r[9], r[10], r[11], r[11] * r[10], bool(b[2])),
             r[12], r[13], frame, t - self._cam_t,
         )
 
@@ -177,14 +177,14 @@ class FmuTarget(Target):
         comp = self._comp
         if (self._set_real(comp, self._vr_in_real, 6, ir) or self._set_int(comp, self._vr_in_int, 3, ii)
                 or self._set_bool(comp, self._vr_in_bool, 3, ib)):
-            raise TargetError(f"plant FMU rejected the outputs: {self._last_log}", FAULT_PLANT)
+            raise TargetError(f"plant FMU rejected the outputs: {self._last_log}", FaultCode.PLANT)
 
     def advance(self, period_s: float) -> None:
         t0 = self._k * period_s
         status = self._do_step(self._comp, t0, period_s, 1)
         if status:
             raise TargetError(f"plant FMU step at t={t0:.4f} s failed (status {status}): {self._last_log}",
-                              FAULT_PLANT)
+                              FaultCode.PLANT)
         self._k += 1
         self._fetch()
 

@@ -25,7 +25,8 @@ class MotorFeedback:
     angle_rad: float
     speed_rad_s: float
     current_A: float
-    voltage_V: float  # V·I is the electrical power the energy meter integrates
+    voltage_V: float
+    power_W: float  # electrical power drawn, as the drive reports it (FMU: V·I; VESC: V_in·I_in)
     brake_engaged: bool
     age_s: float = 0.0  # age of this telemetry (real/virtual cell); 0 when sampled synchronously
     fault: bool = False  # the drive reports a fault
@@ -72,7 +73,7 @@ SAFE_OUTPUT = OutputImage()
 
 INPUT_COLUMNS = (
     "t",
-    *(f"{m}.{f}" for m in MOTORS for f in ("angle", "speed", "current", "voltage", "brake_engaged")),
+    *(f"{m}.{f}" for m in MOTORS for f in ("angle", "speed", "current", "voltage", "power", "brake_engaged")),
     "camera.x", "camera.y", "camera.frame", "camera.age",
 )
 OUTPUT_COLUMNS = tuple(f"{m}.{f}" for m in MOTORS for f in ("mode", "current_set", "speed_set", "brake_coil"))
@@ -82,9 +83,9 @@ def input_row(img: InputImage) -> tuple:
     t, l, r = img.top, img.left, img.right
     return (
         img.t_s,
-        t.angle_rad, t.speed_rad_s, t.current_A, t.voltage_V, int(t.brake_engaged),
-        l.angle_rad, l.speed_rad_s, l.current_A, l.voltage_V, int(l.brake_engaged),
-        r.angle_rad, r.speed_rad_s, r.current_A, r.voltage_V, int(r.brake_engaged),
+        t.angle_rad, t.speed_rad_s, t.current_A, t.voltage_V, t.power_W, int(t.brake_engaged),
+        l.angle_rad, l.speed_rad_s, l.current_A, l.voltage_V, l.power_W, int(l.brake_engaged),
+        r.angle_rad, r.speed_rad_s, r.current_A, r.voltage_V, r.power_W, int(r.brake_engaged),
         img.camera_x_m, img.camera_y_m, img.camera_frame, img.camera_age_s,
     )
 

@@ -1,0 +1,26 @@
+"""Fault codes: one table for summary.json, the Modbus `fault` register and the exit status."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class FaultCode(IntEnum):
+    NONE = 0
+    ESTOP = 1             # operator / line abort while executing
+    STATE_TIMEOUT = 2     # a task state outlasted its expected duration
+    CAMERA_STALE = 3      # no new camera frame within limits.camera_stale_s
+    DRIVE_STALE = 4       # drive telemetry older than limits.drive_stale_s (CAN status lost)
+    DRIVE_FAULT = 5       # a drive reports a fault or stopped following its command
+    CABLE_SLACK = 6       # encoder cable length exceeds the camera distance where tension is needed
+    TENSION_LIMIT = 7     # estimated cable tension above limits.tension_max_N
+    WATCHDOG = 8          # scan overruns beyond the watchdog's sensitivity (paced mode)
+    WORKSPACE = 9         # box outside the workspace
+    ADS_LOST = 10         # TwinCAT ADS connection lost
+    CAN_LOST = 11         # CAN bus error
+    LINE_HEARTBEAT = 12   # line PLC heartbeat stale (→ Held, not a cell fault)
+    TASK_TIMEOUT = 13     # the whole cycle exceeded task.timeout_s
+    PLANT = 20            # the plant FMU refused a step or failed
+
+
+FAULT_KINDS: dict[FaultCode, str] = {code: code.name.lower() for code in FaultCode}

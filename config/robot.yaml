@@ -23,7 +23,7 @@ neighbour:                       # the previously placed box [DESIGN]
 
 cable:                           # Dyneema SK78, 1 mm [paper]
   ea_N: 40000.0                  # [DESIGN] axial stiffness E·A; k = EA / unstretched length
-  damping_Ns: 40.0               # [assumption] light: c = damping_Ns / length [N·s/m], ~2 % of critical on 1 m with 14 kg
+  damping_Ns: 150.0              # [assumption] light: c = damping_Ns / length [N·s/m]; ζ = D/(2·sqrt(EA·m·L)) ≈ 10 % on 1 m with 14 kg
   break_load_N: 1950.0           # [paper] logged against peak tensions
 
 contact:                         # penalty contact of the box with ground and neighbour

@@ -139,6 +139,8 @@ class Controller(_Frozen):
     swing_tension_current_A: NonNeg
     apex_speed_m_s: Pos
     drop_band_m: Pos
+    drop_payout_factor: Pos
+    brake_min_dwell_s: Pos
     drop_offset_m: float
     impact_current_A: Pos
     impact_filter_s: Pos
@@ -172,6 +174,89 @@ class Line(_Frozen):
     cell_heartbeat_s: Pos
 
 
+IPv4 = Annotated[str, Field(pattern=r"^\d{1,3}(\.\d{1,3}){3}$")]
+AmsNetId = Annotated[str, Field(pattern=r"^\d{1,3}(\.\d{1,3}){5}$")]
+
+
+class VescNode(_Frozen):
+    """One VESC on the CAN bus (hw/vesc)."""
+
+    controller_id: Annotated[int, Field(ge=0, le=255)]
+    pole_pairs: Annotated[int, Field(ge=1, le=64)] = 7
+    direction: Annotated[int, Field(ge=-1, le=1)] = 1  # +1: positive ERPM reels the cable in
+
+    @model_validator(mode="after")
+    def _direction_nonzero(self) -> VescNode:
+        if self.direction == 0:
+            raise ValueError("direction must be +1 or -1")
+        return self
+
+
+class VescBus(_Frozen):
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: Annotated[int, Field(gt=0)] = 1_000_000
+    left: VescNode = VescNode(controller_id=11)
+    right: VescNode = VescNode(controller_id=12)
+    status_timeout_s: Pos = 0.020
+    command_timeout_s: Pos = 0.100
+    status_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 200.0
+    supply_voltage_V: Pos = 24.0
+
+
+class AdsVariables(_Frozen):
+    """TwinCAT PLC variable names (hw/ads); SI units at the motor shaft, positive reels in."""
+
+    enable: str = "GVL_Cell.bTopEnable"
+    mode: str = "GVL_Cell.nTopMode"
+    velocity_set: str = "GVL_Cell.fTopVelocitySet"
+    current_set: str = "GVL_Cell.fTopCurrentSet"
+    heartbeat: str = "GVL_Cell.nHeartbeat"
+    coil_top: str = "GVL_Cell.bBrakeCoilTop"
+    coil_left: str = "GVL_Cell.bBrakeCoilLeft"
+    coil_right: str = "GVL_Cell.bBrakeCoilRight"
+    position: str = "GVL_Cell.fTopPosition"
+    velocity: str = "GVL_Cell.fTopVelocity"
+    current: str = "GVL_Cell.fTopCurrent"
+    voltage: str = "GVL_Cell.fTopVoltage"
+    power: str = "GVL_Cell.fTopPower"
+    drive_error: str = "GVL_Cell.bTopDriveError"
+    watchdog_tripped: str = "GVL_Cell.bWatchdogTripped"
+    brake_engaged_top: str = "GVL_Cell.bBrakeEngagedTop"
+    brake_engaged_left: str = "GVL_Cell.bBrakeEngagedLeft"
+    brake_engaged_right: str = "GVL_Cell.bBrakeEngagedRight"
+
+
+class AdsLink(_Frozen):
+    ams_net_id: AmsNetId = "127.0.0.1.1.1"
+    ip_address: IPv4 = "127.0.0.1"
+    port: Annotated[int, Field(ge=1, le=65535)] = 851
+    timeout_ms: Annotated[int, Field(ge=1, le=5000)] = 20
+    watchdog_s: Pos = 0.050
+    variables: AdsVariables = AdsVariables()
+
+
+class CameraLink(_Frozen):
+    bind_host: str = "0.0.0.0"
+    port: Annotated[int, Field(ge=0, le=65535)] = 5005
+
+
+class VirtualCellConfig(_Frozen):
+    plant_period_s: Annotated[float, Field(gt=0, le=0.01)] = 0.001
+    time_factor: Annotated[float, Field(gt=0, le=10)] = 1.0
+    command_timeout_s: Pos = 0.100
+    camera_host: str = "127.0.0.1"
+
+
+class CellIo(_Frozen):
+    """The real cell's I/O map (config/cell.yaml), read by hw/."""
+
+    vesc: VescBus = VescBus()
+    ads: AdsLink = AdsLink()
+    camera: CameraLink = CameraLink()
+    virtual: VirtualCellConfig = VirtualCellConfig()
+
+
 class CellConfig(_Frozen):
     """The whole validated configuration."""
 
@@ -190,7 +275,7 @@ class CellConfig(_Frozen):
     ptp: Ptp
     limits: Limits
     line: Line
-    cell: dict[str, Any] = Field(default_factory=dict)  # real-cell I/O map, validated by hw/
+    cell: CellIo = CellIo()  # real-cell I/O map (config/cell.yaml)
 
     @model_validator(mode="after")
     def _scenario_is_consistent(self) -> CellConfig:

@@ -1,0 +1,1 @@
+"""Line PLC interface: PackML state machine, Modbus register map and the Modbus TCP server."""

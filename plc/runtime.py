@@ -1,0 +1,150 @@
+"""The cyclic task: read → monitors → FSM → controller → energy/trace → write, every period.
+
+Two timing modes:
+- co-simulation (target.simulated_time): as fast as possible, the target advances one period per
+  scan, master time t = k·period.
+- paced: absolute monotonic deadlines k·period/pace from the start, lateness statistics, an
+  overrun counter and a watchdog that trips after `watchdog_overruns` consecutive overruns (the
+  sensitivity of a CODESYS task watchdog).
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from .energy import EnergyMeter
+from .faults import FaultCode
+from .image import SAFE_OUTPUT, OutputImage
+from .program import Program
+from .target import Target, TargetError
+from .trace import TraceWriter
+
+
+@dataclass
+class ScanStats:
+    scans: int = 0
+    overruns: int = 0
+    consecutive_overruns: int = 0
+    exec_ns: list[int] = field(default_factory=list)
+    lateness_ns: list[int] = field(default_factory=list)
+    wall_time_s: float = 0.0
+
+    def percentile_us(self, data: list[int], q: float) -> float:
+        if not data:
+            return 0.0
+        s = sorted(data)
+        i = min(len(s) - 1, max(0, math.ceil(q / 100 * len(s)) - 1))
+        return s[i] / 1000.0
+
+
+class ScanRuntime:
+    def __init__(self, target: Target, program: Program, meter: EnergyMeter, trace: TraceWriter,
+                 period_s: float, pace: float | None = None, watchdog_overruns: int = 5,
+                 hooks: list[Callable[[float], None]] | None = None,
+                 progress: Callable[[float, Program], None] | None = None):
+        self.target = target
+        self.program = program
+        self.meter = meter
+        self.trace = trace
+        self.period_s = period_s
+        self.pace = pace if pace is not None else (None if target.simulated_time else 1.0)
+        self.watchdog_overruns = watchdog_overruns
+        self.hooks = hooks or []  # called with t at the start of each scan (fault injection, line I/O)
+        self.progress = progress
+        self.stats = ScanStats()
+        self.k = 0
+        self.target_error: TargetError | None = None
+
+    def scan_once(self) -> OutputImage:
+        """One scan. Exceptions from the target become a fault and the safe state."""
+        t = self.k * self.period_s
+        target, program = self.target, self.program
+        for hook in self.hooks:
+            hook(t)
+        try:
+            img = target.read()
+        except TargetError as exc:
+            return self._target_failed(exc)
+        t0 = time.perf_counter_ns()
+        out = program.scan(img)
+        self.stats.exec_ns.append(time.perf_counter_ns() - t0)
+        self.meter.record(img, out, program.last_monitor)
+        self.trace.record(img, out, int(program.state), program.last_monitor, target.truth_row()
+                          if target.simulated_time else ())
+        try:
+            target.write(out)
+            target.advance(self.period_s)
+        except TargetError as exc:
+            return self._target_failed(exc)
+        self.k += 1
+        self.stats.scans += 1
+        return out
+
+    def _target_failed(self, exc: TargetError) -> OutputImage:
+        self.target_error = exc
+        self.program.request_fault(FaultCode(exc.code))
+        if self.program.fault is None:
+            from .program import FaultRecord
+
+            self.program.fault = FaultRecord(FaultCode(exc.code), self.k * self.period_s,
+                                             self.program.state, 0.0)
+        try:
+            self.target.write(SAFE_OUTPUT)
+        except TargetError:
+            pass
+        return SAFE_OUTPUT
+
+    def run(self, until: Callable[[Program], bool], max_time_s: float) -> ScanStats:
+        """Scan until `until(program)` holds, the program faults, or max_time_s of cell time passed."""
+        max_scans = int(round(max_time_s / self.period_s))
+        gc_was = gc.isenabled()
+        gc.collect()
+        gc.freeze()  # start-up garbage out of the collector's way: no pauses in the loop
+        wall0 = time.perf_counter()
+        next_progress = 0.0
+        try:
+            if self.pace is None:
+                while self.k < max_scans and not until(self.program) and self.target_error is None:
+                    self.scan_once()
+                    if self.progress is not None and self.k * self.period_s >= next_progress:
+                        self.progress(self.k * self.period_s, self.program)
+                        next_progress += 0.25
+            else:
+                self._run_paced(until, max_scans)
+        finally:
+            gc.unfreeze()
+            if gc_was:
+                gc.enable()
+        self.stats.wall_time_s = time.perf_counter() - wall0
+        return self.stats
+
+    def _run_paced(self, until: Callable[[Program], bool], max_scans: int) -> None:
+        period_ns = int(self.period_s / self.pace * 1e9)
+        start = time.monotonic_ns()
+        next_progress = 0.0
+        while self.k < max_scans and not until(self.program) and self.target_error is None:
+            deadline = start + (self.k + 1) * period_ns
+            self.scan_once()
+            now = time.monotonic_ns()
+            if now > deadline:
+                self.stats.overruns += 1
+                self.stats.consecutive_overruns += 1
+                if self.stats.consecutive_overruns >= self.watchdog_overruns:
+                    self.program.request_fault(FaultCode.WATCHDOG)
+                # resynchronise: skip the missed deadlines rather than bursting to catch up
+                missed = (now - deadline) // period_ns
+                if missed:
+                    start += missed * period_ns
+                continue
+            self.stats.consecutive_overruns = 0
+            remaining = deadline - now
+            if remaining > 0:
+                time.sleep(remaining / 1e9)
+            self.stats.lateness_ns.append(max(0, time.monotonic_ns() - deadline))
+            if self.progress is not None and self.k * self.period_s >= next_progress:
+                self.progress(self.k * self.period_s, self.program)
+                next_progress += 0.25

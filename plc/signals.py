@@ -1,0 +1,88 @@
+"""The estimator: measured signals the monitors and controllers use, derived from the input image.
+
+Camera position and velocity (from frame differences at the nominal frame rate), encoder cable
+lengths (calibrated against the camera at start-up, as a homing would), filtered top current.
+Never the plant's ground truth.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+from .config import CellConfig
+from .image import InputImage
+from .kinematics import Geometry
+
+VELOCITY_WINDOW_FRAMES = 4  # 27 ms at 150 Hz: 1 mm quantisation → ±0.04 m/s
+
+
+class Estimator:
+    """Working memory of the measurement side; updated in place once per scan."""
+
+    def __init__(self, cfg: CellConfig, geo: Geometry):
+        self.geo = geo
+        self.frame_period_s = 1.0 / cfg.camera.rate_hz
+        self.current_tau_s = cfg.controller.impact_filter_s
+        self.period_s = cfg.scan.period_s
+        self._frames: deque[tuple[int, float, float]] = deque(maxlen=VELOCITY_WINDOW_FRAMES + 1)
+        self.calibrated = False
+        self.length0 = [0.0, 0.0, 0.0]
+        self.angle0 = [0.0, 0.0, 0.0]
+        self.t = 0.0
+        self.x = self.y = 0.0
+        self.vx = self.vy = 0.0
+        self.frame = -1
+        self.frame_age_s = 0.0
+        self.new_frame = False
+        self.length = [0.0, 0.0, 0.0]
+        self.speed = [0.0, 0.0, 0.0]
+        self.current = [0.0, 0.0, 0.0]
+        self.brake = [True, True, True]
+        self.top_current_filt = 0.0
+        self.top_current_dev = 0.0
+        self.drive_age_s = 0.0
+        self.drive_fault = False
+        self.io_fault = 0
+
+    def update(self, img: InputImage) -> None:
+        self.t = img.t_s
+        m = (img.top, img.left, img.right)
+        if img.camera_frame != self.frame:
+            self.frame = img.camera_frame
+            self.x, self.y = img.camera_x_m, img.camera_y_m
+            self._frames.append((img.camera_frame, self.x, self.y))
+            self.new_frame = True
+            if len(self._frames) >= 2:
+                f0, x0, y0 = self._frames[0]
+                dt = (img.camera_frame - f0) * self.frame_period_s
+                self.vx, self.vy = (self.x - x0) / dt, (self.y - y0) / dt
+        else:
+            self.new_frame = False
+        self.frame_age_s = img.camera_age_s
+        if not self.calibrated:
+            for k in range(3):
+                self.length0[k] = self.geo.length(k, self.x, self.y)
+                self.angle0[k] = m[k].angle_rad
+            self.calibrated = True
+        c = self.geo.cable_m_per_rad
+        for k in range(3):
+            fb = m[k]
+            self.length[k] = self.length0[k] - c[k] * (fb.angle_rad - self.angle0[k])
+            self.speed[k] = fb.speed_rad_s
+            self.current[k] = fb.current_A
+            self.brake[k] = fb.brake_engaged
+        i_top = img.top.current_A
+        self.top_current_filt += (i_top - self.top_current_filt) * min(self.period_s / self.current_tau_s, 1.0)
+        self.top_current_dev = i_top - self.top_current_filt
+        self.drive_age_s = max(img.top.age_s, img.left.age_s, img.right.age_s)
+        self.drive_fault = img.top.fault or img.left.fault or img.right.fault
+        self.io_fault = img.io_fault
+
+    def reset_current_filter(self) -> None:
+        """Start the impact filter at the present current (a new motion has begun)."""
+        self.top_current_filt = self.current[0]
+        self.top_current_dev = 0.0
+
+    def slack_m(self, k: int) -> float:
+        """How much longer the encoder says cable k is than the camera distance (slack)."""
+        return self.length[k] - self.geo.length(k, self.x, self.y)

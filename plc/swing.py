@@ -1,0 +1,193 @@
+"""The swing method (paper §3): lift, pendulum swing on the braked top cable, brake-band drop,
+and fine positioning by contact. Monitors (1)–(7) end the states; controllers are simple."""
+
+from __future__ import annotations
+
+from .fsm import TaskState as S
+from .image import InputImage, OutputImage
+from .kinematics import LEFT, RIGHT, TOP
+from .monitors import Monitor
+from .profiles import Trapezoid
+from .program import FREE, HELD, Program, brake_then_off, current, release_then, velocity
+
+
+def _states(*s: S) -> frozenset[int]:
+    return frozenset(s)
+
+
+class SwingProgram(Program):
+    method = "swing"
+    table = {
+        (S.STARTUP, 1): S.LIFT,
+        (S.LIFT, 2): S.SWING,
+        (S.SWING, 3): S.DROP,
+        (S.DROP, 4): S.CLEAR,
+        (S.CLEAR, 5): S.SLIDE,
+        (S.SLIDE, 6): S.PLACE,
+        (S.PLACE, 7): S.DONE,
+    }
+
+    def __init__(self, cfg):
+        c = cfg.controller
+        self.c = c
+        self.half_h = cfg.box.height_m / 2
+        self.target_x = cfg.task.target_x
+        self.lift_height = cfg.task.lift_height
+        self.x_drop = cfg.task.target_x + c.drop_offset_m
+        self.profile: Trapezoid | None = None
+        self.profile_t0 = 0.0
+        self.start_xy = (0.0, 0.0)
+        self.swing_x_max = -1e9
+        self.swing_right_peak = 0.0
+        self.drop_right_braked = True
+        self.drop_switch_t = 0.0
+        self.clear_y = 0.0
+        self.contact_x_ref = 0.0
+        self.motion_t0: float | None = None
+        super().__init__(cfg)
+
+    # -- monitors (1)–(7) ----------------------------------------------------------------------------
+    def task_monitors(self) -> list[Monitor]:
+        c = self.c
+        half_h = self.half_h
+        near_ground = half_h + 0.010  # task knowledge: the ground is at y = 0; impacts only count near it
+        return [
+            Monitor(1, "system operational", lambda e: e.t, _states(S.STARTUP), above=c.startup_s,
+                    when=lambda e: not (e.brake[TOP] or e.brake[LEFT] or e.brake[RIGHT]) and e.frame >= 0),
+            Monitor(2, "lift height reached", lambda e: e.y, _states(S.LIFT),
+                    above=self.lift_height - 0.003, when=lambda e: self._profile_done(e.t)),
+            Monitor(3, "swing apex", lambda e: e.x, _states(S.SWING),
+                    when=lambda e: self._apex(e)),
+            Monitor(4, "ground impact (top current step)", lambda e: abs(e.top_current_dev), _states(S.DROP),
+                    above=c.impact_current_A, when=lambda e: e.y < near_ground and self._moving_for(e.t)),
+            Monitor(4, "ground reached (camera)", lambda e: e.y, _states(S.DROP),
+                    below=half_h + c.ground_margin_m, when=lambda e: abs(e.vy) < 0.02, hold_s=0.05),
+            Monitor(5, "clearance reached", lambda e: e.y, _states(S.CLEAR),
+                    bound_fn=lambda e: self.clear_y, above=0.0),
+            Monitor(6, "contact with the neighbour", lambda e: abs(e.vx), _states(S.SLIDE),
+                    below=c.contact_speed_m_s, hold_s=c.contact_still_s,
+                    when=lambda e: e.x < self.contact_x_ref + 0.01 and self.fsm.time_in_state(e.t) > 0.1),
+            Monitor(7, "ground contact (top current step)", lambda e: abs(e.top_current_dev), _states(S.PLACE),
+                    above=c.impact_current_A, when=lambda e: e.y < half_h + 0.02 and self._moving_for(e.t)),
+            Monitor(7, "ground reached (camera)", lambda e: e.y, _states(S.PLACE), below=half_h + c.ground_margin_m,
+                    when=lambda e: abs(e.vy) < 0.02 and self._moving_for(e.t), hold_s=0.1),
+        ]
+
+    def _moving_for(self, t: float) -> bool:
+        """The top has paid out long enough for its current filter to settle (no start transient)."""
+        return self.motion_t0 is not None and t - self.motion_t0 > 3 * self.c.impact_filter_s
+
+    def _note_motion(self, fb, t: float) -> None:
+        if self.motion_t0 is None and not fb.brake_engaged:
+            self.motion_t0 = t
+            self.est.reset_current_filter()
+
+    def _profile_done(self, t: float) -> bool:
+        return self.profile is not None and t - self.profile_t0 >= self.profile.duration_s
+
+    def _apex(self, e) -> bool:
+        """Direction of motion reverses: the far cable stops reeling in, or x turns back."""
+        if self.fsm.time_in_state(e.t) < 0.3 or e.x < self.start_xy[0] + 0.2:
+            return False
+        return (self.swing_right_peak > 50.0 and e.speed[RIGHT] <= 0.0) or e.x < self.swing_x_max - 0.002
+
+    # -- state entry ---------------------------------------------------------------------------------
+    def on_enter(self, state: S, img: InputImage) -> None:
+        e = self.est
+        self.start_xy = (e.x, e.y)
+        self.motion_t0 = None
+        t = img.t_s
+        c = self.c
+        if state == S.LIFT:
+            self.profile = Trapezoid(self.lift_height - e.y, c.lift_speed_m_s, c.accel_m_s2)
+            self.profile_t0 = t
+        elif state == S.SWING:
+            self.swing_x_max, self.swing_right_peak = e.x, 0.0
+        elif state == S.DROP:
+            self.drop_right_braked, self.drop_switch_t = True, t
+            self.profile = Trapezoid(-(e.y - self.half_h), c.lift_speed_m_s, c.accel_m_s2)
+            self.profile_t0 = t
+        elif state == S.CLEAR:
+            top_y = self.geo.pulleys[TOP][1]
+            swing_drop = (e.x**2 - self.target_x**2) / (2 * (top_y - e.y))  # the slide arcs downwards
+            # camera, not the top encoder: after the landing the top cable is slack by an unknown amount
+            self.clear_y = self.half_h + c.clearance_m + max(swing_drop, 0.0)
+            self.profile = Trapezoid(max(self.clear_y - e.y, 0.001) * 2.0, c.clear_speed_m_s, c.accel_m_s2)
+            self.profile_t0 = t
+        elif state == S.SLIDE:
+            self.contact_x_ref = self.target_x
+        elif state == S.PLACE:
+            self.profile = Trapezoid(-(e.y - self.half_h) - 0.02, c.place_speed_m_s, c.accel_m_s2)
+            self.profile_t0 = t
+
+    # -- controllers ---------------------------------------------------------------------------------
+    def _cartesian(self, vx: float, vy: float, side: int) -> tuple[float, float]:
+        e = self.est
+        return self.geo.reel_speed(TOP, e.x, e.y, vx, vy), self.geo.reel_speed(side, e.x, e.y, vx, vy)
+
+    def _tension_or_free(self, k: int, vx: float, vy: float, amps: float) -> object:
+        """Non-driven side: a current just above friction when its cable must reel in, else free."""
+        e = self.est
+        return current(amps) if self.geo.reel_speed(k, e.x, e.y, vx, vy) > 0 else FREE
+
+    def _profile_velocity(self, t: float, x_ref: float | None) -> tuple[float, float]:
+        """Feed-forward along y plus camera feedback on both axes around the reference."""
+        e, c = self.est, self.c
+        s, v = self.profile.at(t - self.profile_t0)
+        y_ref = self.start_xy[1] + s
+        vy = v + c.position_gain_1_s * (y_ref - e.y)
+        vx = 0.0 if x_ref is None else c.position_gain_1_s * (x_ref - e.x)
+        return vx, vy
+
+    def control(self, state: S, img: InputImage) -> OutputImage:
+        e, c = self.est, self.c
+        t = img.t_s
+        if state == S.STARTUP:
+            # brakes released, drives holding still: ready for monitor (1)
+            return OutputImage(velocity(0.0), velocity(0.0), current(c.tension_current_A))
+        if state == S.LIFT:
+            vx, vy = self._profile_velocity(t, self.start_xy[0])
+            side = self.geo.side_in_half_plane(e.x)
+            other = RIGHT if side == LEFT else LEFT
+            w_top, w_side = self._cartesian(vx, vy, side)
+            cmds = {TOP: velocity(w_top), side: velocity(w_side),
+                    other: self._tension_or_free(other, vx, vy, c.tension_current_A)}
+            return OutputImage(cmds[TOP], cmds[LEFT], cmds[RIGHT])
+        if state == S.SWING:
+            self.swing_x_max = max(self.swing_x_max, e.x)
+            self.swing_right_peak = max(self.swing_right_peak, e.speed[RIGHT])
+            return OutputImage(brake_then_off(img.top, velocity(0.0)), FREE, current(c.swing_tension_current_A))
+        if state == S.DROP:
+            self._note_motion(img.top, t)
+            s, v = self.profile.at(t - self.profile_t0)
+            w_top = self.geo.reel_speed(TOP, e.x, e.y, 0.0, v)
+            # one-sided band: released above it the box swings back towards x = 0 from near rest, and is
+            # caught again after a short travel, before it has gathered speed
+            # The right cable must pay out about as fast as a straight descent needs; once it runs
+            # faster (encoder) the swing is gathering speed and the brake catches it early and softly.
+            payout_m_s = -e.speed[RIGHT] * self.geo.cable_m_per_rad[RIGHT]
+            needed_m_s = max(-self.geo.reel_speed(RIGHT, e.x, e.y, 0.0, v) * self.geo.cable_m_per_rad[RIGHT], 0.0)
+            want = self.drop_right_braked
+            if e.x < self.x_drop or payout_m_s > c.drop_payout_factor * needed_m_s + 0.02:
+                want = True  # on the right circle: paying out the top moves it outwards
+            elif e.x > self.x_drop + c.drop_band_m:
+                want = False
+            if want != self.drop_right_braked and t - self.drop_switch_t >= c.brake_min_dwell_s:
+                self.drop_right_braked, self.drop_switch_t = want, t  # a brake needs time to act
+            right = (brake_then_off(img.right, current(c.swing_tension_current_A))
+                     if self.drop_right_braked else FREE)
+            return OutputImage(release_then(img.top, velocity(w_top)), FREE, right)
+        if state == S.CLEAR:
+            s, v = self.profile.at(t - self.profile_t0)
+            w_top, w_right = self._cartesian(0.0, v, RIGHT)
+            return OutputImage(velocity(w_top), FREE, release_then(img.right, velocity(w_right)))
+        if state == S.SLIDE:
+            return OutputImage(brake_then_off(img.top, velocity(0.0)), FREE, FREE)
+        if state == S.PLACE:
+            self._note_motion(img.top, t)
+            s, v = self.profile.at(t - self.profile_t0)
+            w_top, w_right = self._cartesian(0.0, v, RIGHT)
+            return OutputImage(release_then(img.top, velocity(w_top)), FREE, velocity(w_right))
+        if state == S.DONE:
+            return OutputImage(brake_then_off(img.top, velocity(0.0)), HELD, brake_then_off(img.right, FREE))
+        raise AssertionError(f"no controller for {state!r}")

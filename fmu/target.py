@@ -24,7 +24,6 @@ from plc.target import Target, TargetError
 from .build import ensure_fmu
 from .variables import BY_NAME, VARIABLES, parameter_values, value_reference
 
-
 _IN_REAL = tuple(f"{m}.{f}" for m in MOTORS for f in ("current_set", "speed_set"))
 _IN_INT = tuple(f"{m}.mode" for m in MOTORS)
 _IN_BOOL = tuple(f"{m}.brake_coil" for m in MOTORS)

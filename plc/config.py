@@ -279,7 +279,7 @@ class CellConfig(_Frozen):
 
     @model_validator(mode="after")
     def _scenario_is_consistent(self) -> CellConfig:
-        ws_x, ws_y = self.geometry.workspace_x_m, self.geometry.workspace_y_m
+        ws_x = self.geometry.workspace_x_m
         if not ws_x[0] < self.payload.x0 < ws_x[1]:
             raise _Keyed("payload.x0", f"{self.payload.x0} m is outside the workspace x {list(ws_x)}")
         if not ws_x[0] < self.task.target_x < ws_x[1]:

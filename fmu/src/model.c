@@ -77,6 +77,9 @@ static void drive_step(const MotorParams *mp, const MotorInputs *in, MotorState 
         else if (vneed < -mp->voltage_max) icmd = (-mp->voltage_max - back_emf) / mp->resistance;
         double a = h / mp->current_tau;
         ms->current += (icmd - ms->current) * (a > 1.0 ? 1.0 : a);
+        /* the bridge cannot apply more than voltage_max: the lagging current must not either */
+        ms->current = clampd(ms->current, (-mp->voltage_max - back_emf) / mp->resistance,
+                             (mp->voltage_max - back_emf) / mp->resistance);
     }
     ms->voltage = mp->resistance * ms->current + back_emf;
     double power = ms->voltage * ms->current;

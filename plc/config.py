@@ -231,7 +231,7 @@ class AdsLink(_Frozen):
     ams_net_id: AmsNetId = "127.0.0.1.1.1"
     ip_address: IPv4 = "127.0.0.1"
     port: Annotated[int, Field(ge=1, le=65535)] = 851
-    timeout_ms: Annotated[int, Field(ge=1, le=5000)] = 20
+    timeout_ms: Annotated[int, Field(ge=1, le=5000)] = 50
     watchdog_s: Pos = 0.050
     variables: AdsVariables = AdsVariables()
 
@@ -245,6 +245,7 @@ class VirtualCellConfig(_Frozen):
     plant_period_s: Annotated[float, Field(gt=0, le=0.01)] = 0.001
     time_factor: Annotated[float, Field(gt=0, le=10)] = 1.0
     command_timeout_s: Pos = 0.100
+    ads_timeout_ms: Annotated[int, Field(ge=1, le=5000)] = 250
     camera_host: str = "127.0.0.1"
 
 

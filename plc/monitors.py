@@ -46,17 +46,22 @@ class Firing:
 
 
 class MonitorBank:
+    """Evaluates, each scan, only the monitors of the current state (indexed once at start-up)."""
+
     def __init__(self, monitors: list[Monitor]):
         self.monitors = monitors
         self._timers = [TON(m.hold_s) for m in monitors]
+        states = {s for m in monitors for s in m.states}
+        self._by_state = {s: [(m, t) for m, t in zip(monitors, self._timers, strict=True) if s in m.states]
+                          for s in states}
+        self._state: int | None = None
 
     def evaluate(self, est: Estimator, state: int, t_s: float) -> list[Firing]:
+        if state != self._state:
+            self.reset()  # a monitor's hold time starts anew with every state
+            self._state = state
         fired: list[Firing] = []
-        for m, ton in zip(self.monitors, self._timers, strict=True):
-            if state not in m.states:
-                if ton.ET or ton.Q:
-                    ton(False, t_s)
-                continue
+        for m, ton in self._by_state.get(state, ()):
             if ton(m.condition(est), t_s):
                 fired.append(Firing(m.event, m.name, t_s, m.signal(est), m.fault))
         return fired

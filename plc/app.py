@@ -1,0 +1,296 @@
+"""What the CLI verbs do: build the target and program from the config, run the scan, write the
+run directory (summary.json, trace.csv, report.md, plots)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .config import CellConfig
+from .energy import EnergyMeter
+from .fsm import TaskState
+from .image import MOTORS
+from .inject import InjectError, Injection, Injector, parse_injection
+from .program import Program
+from .runtime import ScanRuntime, ScanStats
+from .target import Target
+from .trace import TraceWriter
+
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
+POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held
+
+
+def make_program(cfg: CellConfig, controller: str, ptp_total_s: float | None = None) -> Program:
+    if controller == "swing":
+        from .swing import SwingProgram
+
+        return SwingProgram(cfg)
+    if controller == "ptp":
+        from .ptp import PtpProgram
+
+        return PtpProgram(cfg, total_time_s=ptp_total_s)
+    raise ValueError(f"unknown controller {controller!r}")
+
+
+def make_target(cfg: CellConfig, kind: str, can_log: Path | None = None, pace: float = 1.0) -> Target:
+    if kind == "fmu":
+        from fmu.target import FmuTarget
+
+        return FmuTarget(cfg)
+    from hw.cell_target import make_cell_target  # the real and virtual cell live in hw/
+
+    return make_cell_target(cfg, kind, can_log=can_log, time_factor=pace)
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    trace: TraceWriter
+    program: Program
+    meter: EnergyMeter
+    stats: ScanStats
+    out_dir: Path | None
+
+    @property
+    def exit_code(self) -> int:
+        if self.summary["fault"] is not None:
+            return EXIT_FAULT
+        return EXIT_OK if self.summary["completed"] else EXIT_FAILED
+
+
+class Progress:
+    """One line, rewritten in place: simulated time, state, energy so far."""
+
+    def __init__(self, label: str, meter: EnergyMeter, stream=sys.stderr):
+        self.label, self.meter, self.stream = label, meter, stream
+        self.t0 = time.perf_counter()
+
+    def __call__(self, t_s: float, program: Program) -> None:
+        e = self.meter.motors_total + self.meter.brakes_total
+        wall = time.perf_counter() - self.t0
+        self.stream.write(f"\r[{self.label}] t={t_s:6.2f} s  {program.state.name:<9} monitor {program.last_monitor}  "
+                          f"E={e:7.1f} J  wall {wall:5.2f} s ")
+        self.stream.flush()
+
+    def done(self) -> None:
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fmu", out_dir: Path | None = None,
+              injections: list[Injection] | tuple = (), progress: bool = False, can_log: Path | None = None,
+              ptp_total_s: float | None = None, target: Target | None = None) -> RunResult:
+    """One pick-and-place cycle; writes the run directory when out_dir is given."""
+    own_target = target is None
+    target = target or make_target(cfg, target_kind, can_log)
+    program = make_program(cfg, controller, ptp_total_s)
+    meter = EnergyMeter(cfg)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        if own_target:
+            target.start()
+        trace = TraceWriter(out_dir / "trace.csv" if out_dir else None,
+                            target.truth_names() if target.simulated_time else (), cfg.scan.trace_flush_s)
+        injector = Injector(target, list(injections))
+        bar = Progress(f"{controller}/{target.name}", meter) if progress else None
+        runtime = ScanRuntime(target, program, meter, trace, cfg.scan.period_s,
+                              watchdog_overruns=cfg.scan.watchdog_overruns, hooks=[injector], progress=bar)
+        fault_seen: list[float] = []
+
+        def until(p: Program) -> bool:
+            if p.state == TaskState.FAULT:
+                if not fault_seen:
+                    fault_seen.append(runtime.k * cfg.scan.period_s)
+                return runtime.k * cfg.scan.period_s >= fault_seen[0] + POST_FAULT_S
+            return p.finished
+
+        stats = runtime.run(until, max_time_s=cfg.task.timeout_s + 5.0)
+        if bar:
+            bar.done()
+        trace.close()
+        summary = build_summary(cfg, controller, target, program, meter, stats, trace, injector)
+        if runtime.target_error is not None:
+            summary["target_error"] = str(runtime.target_error)
+    finally:
+        if own_target:
+            target.close()
+    result = RunResult(summary, trace, program, meter, stats, out_dir)
+    if out_dir is not None:
+        write_json_atomic(out_dir / "summary.json", summary)
+        from .report import write_run_report
+
+        write_run_report(out_dir, summary, trace)
+    return result
+
+
+def _truth_series(trace: TraceWriter, name: str) -> list[float]:
+    return trace.column(name) if name in trace.columns else []
+
+
+def build_summary(cfg: CellConfig, controller: str, target: Target, program: Program, meter: EnergyMeter,
+                  stats: ScanStats, trace: TraceWriter, injector: Injector) -> dict:
+    period = cfg.scan.period_s
+    order = [f.event for f in program.firings]
+    phases = meter.phase_table(order)
+    motors = {}
+    for k, m in enumerate(MOTORS):
+        motors[m] = {"phases": {key: round(v, 4) for key, v in phases[k].items() if not key.endswith("-end")
+                                and key != "0-1"},
+                     "total": round(meter.consumed[k], 4), "net": round(meter.net[k], 4)}
+    energy = {
+        "motors": motors,
+        "brakes": {m: round(meter.brakes[k], 4) for k, m in enumerate(MOTORS)},
+        "brake_on_s": {m: round(meter.coil_on_s[k], 4) for k, m in enumerate(MOTORS)},
+        "motors_total": round(meter.motors_total, 4),
+        "brakes_total": round(meter.brakes_total, 4),
+        "total": round(meter.motors_total + meter.brakes_total, 4),
+    }
+    half_h = cfg.box.height_m / 2
+    truth = target.truth() if target.simulated_time else None
+    if truth:
+        fx, fy = truth["truth.x"], truth["truth.y"]
+        energy["truth"] = {m: round(truth[f"truth.energy_{m}"], 4) for m in MOTORS}
+        energy["copper"] = {m: round(truth[f"truth.copper_{m}"], 4) for m in MOTORS}
+        peak = {m: round(max(_truth_series(trace, f"truth.tension_{m}") or [0.0]), 2) for m in MOTORS}
+    else:
+        fx, fy = program.est.x, program.est.y
+        peak = None
+    fault = None
+    if program.fault is not None:
+        f = program.fault
+        t_inj = injector.first_time_s
+        fault = {"kind": f.kind, "code": int(f.code), "t": round(f.t_s, 4), "state": f.state.name.lower(),
+                 "detected_after_ms": round((f.t_s - t_inj) * 1000, 1) if t_inj is not None else None,
+                 "safe_state": _safe_state_reached(program, trace, f.t_s, period),
+                 "injected": [i.label for i, _ in injector.applied] or None}
+        if truth:
+            ys = _truth_series(trace, "truth.y")
+            i0 = min(int(round(f.t_s / period)), len(ys) - 1)
+            fault["box_drop_mm"] = round(max(0.0, (ys[i0] - min(ys[i0:])) * 1000), 2)
+    t_end = stats.scans * period
+    task_time = (program.firings[-1].t_s - program.firings[0].t_s) if len(program.firings) >= 2 else None
+    summary = {
+        "controller": controller,
+        "target": target.name,
+        "completed": program.completed,
+        "sim_time_s": round(t_end, 6),
+        "task_time_s": round(task_time, 4) if task_time is not None else None,
+        "wall_time_s": round(stats.wall_time_s, 4),
+        "scans": stats.scans,
+        "scan_period_s": period,
+        "target_position": {"x": cfg.task.target_x, "y": half_h},
+        "final_position": {"x": round(fx, 6), "y": round(fy, 6)},
+        "placement_error_mm": round(math.hypot(fx - cfg.task.target_x, fy - half_h) * 1000, 4),
+        "monitors": [{"id": f.event, "t": round(f.t_s, 4), "name": f.name} for f in program.firings],
+        "energy_J": energy,
+        "scan": {"exec_us_p50": round(stats.percentile_us(stats.exec_ns, 50), 2),
+                 "exec_us_p99": round(stats.percentile_us(stats.exec_ns, 99), 2),
+                 "overruns": stats.overruns,
+                 "lateness_us_p50": round(stats.percentile_us(stats.lateness_ns, 50), 1) if stats.lateness_ns else None,
+                 "lateness_us_p99": round(stats.percentile_us(stats.lateness_ns, 99), 1) if stats.lateness_ns else None},
+        "peak_tension_N": peak,
+        "fault": fault,
+        "io": target.io_counters(),
+        "config": {"payload.mass": cfg.payload.mass, "payload.x0": cfg.payload.x0, "payload.y0": cfg.payload.y0,
+                   "task.target_x": cfg.task.target_x, "task.lift_height": cfg.task.lift_height},
+    }
+    return summary
+
+
+def _safe_state_reached(program: Program, trace: TraceWriter, t_fault: float, period: float) -> bool:
+    """Safe = from the fault scan on, every drive disabled and every coil off; and the brakes report
+    engaged by the end of the run (measured)."""
+    i0 = int(round(t_fault / period))
+    cols = [trace.columns.index(f"{m}.{f}") for m in MOTORS for f in ("mode", "brake_coil")]
+    rows = trace.rows[i0:]
+    commanded = all(r[c] == 0 for r in rows for c in cols)
+    return bool(rows) and commanded and all(program.est.brake)
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write-then-rename: a reader sees the old file or the new one, never half of one."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=2)
+        fh.write("\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def energy_table(summary: dict) -> str:
+    e = summary["energy_J"]
+    lines = [f"{'':8s}{'consumed J':>12s}{'net J':>10s}{'brake J':>10s}"]
+    for m in MOTORS:
+        lines.append(f"{m:8s}{e['motors'][m]['total']:12.2f}{e['motors'][m]['net']:10.2f}{e['brakes'][m]:10.2f}")
+    lines.append(f"{'total':8s}{e['motors_total']:12.2f}{'':10s}{e['brakes_total']:10.2f}   all: {e['total']:.2f} J")
+    return "\n".join(lines)
+
+
+def _parse_injections(texts: list[str]) -> list[Injection]:
+    return [parse_injection(t) for t in texts]
+
+
+def run_command(cfg: CellConfig, args) -> int:
+    try:
+        injections = _parse_injections(args.inject)
+    except InjectError as exc:
+        print(f"cablecell: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    out = args.out or Path("runs") / f"{args.controller}-{args.target}"
+    ptp_total = None
+    if args.controller == "ptp":
+        ptp_total = reference_swing_time(cfg)
+    try:
+        result = run_cycle(cfg, args.controller, args.target, out, injections, progress=not args.quiet,
+                           can_log=args.can_log, ptp_total_s=ptp_total)
+    except InjectError as exc:
+        print(f"cablecell: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    s = result.summary
+    status = "completed" if s["completed"] else "NOT completed"
+    print(f"{s['controller']} on {s['target']}: {status} in {s['task_time_s']} s task time, "
+          f"placement error {s['placement_error_mm']:.2f} mm, {s['wall_time_s']:.2f} s wall")
+    print(energy_table(s))
+    if s["fault"]:
+        f = s["fault"]
+        print(f"FAULT {f['kind']} (code {f['code']}) at t={f['t']} s in {f['state']}; "
+              f"safe state {'reached' if f['safe_state'] else 'NOT reached'}")
+    print(f"run directory: {out}")
+    return result.exit_code
+
+
+def reference_swing_time(cfg: CellConfig) -> float:
+    """The swing method's task time on this config: PTP is scaled to take as long."""
+    ref = run_cycle(cfg, "swing", "fmu")
+    if ref.summary["task_time_s"] is None or not ref.summary["completed"]:
+        raise RuntimeError("the swing reference run did not complete; cannot scale the PTP baseline")
+    return ref.summary["task_time_s"]
+
+
+def compare_command(cfg: CellConfig, args) -> int:
+    from .report import write_comparison
+
+    out = args.out or Path("runs") / "compare"
+    out.mkdir(parents=True, exist_ok=True)
+    swing = run_cycle(cfg, "swing", "fmu", out / "swing", progress=not args.quiet)
+    ptp = run_cycle(cfg, "ptp", "fmu", out / "ptp", progress=not args.quiet,
+                    ptp_total_s=swing.summary["task_time_s"])
+    comparison = write_comparison(out, cfg, swing.summary, ptp.summary)
+    print(f"swing {comparison['swing_total_J']:.1f} J vs PTP {comparison['ptp_total_J']:.1f} J: "
+          f"saving {comparison['savings_percent']:.1f} %  (paper: 723.74 J vs 1054.08 J, 31 %)")
+    print(f"report: {out / 'report.md'}")
+    ok = swing.summary["completed"] and ptp.summary["completed"]
+    return EXIT_OK if ok else EXIT_FAILED
+
+
+def serve_command(cfg: CellConfig, args) -> int:
+    from .serve import serve
+
+    return serve(cfg, args)

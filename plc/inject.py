@@ -1,0 +1,75 @@
+"""Fault injection: `KIND[:WHERE]@T[+DURATION]` parsed into frozen specs, applied by a scan hook."""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass
+
+from .image import MOTORS
+from .target import Target
+
+PLANT_KINDS = ("camera_dropout", "drive_fault", "cable_slack")  # in the plant (FMU inputs)
+IO_KINDS = ("stale_can", "ads_disconnect")  # in the I/O of the virtual or real cell
+RUNTIME_KINDS = ("blocked_scan",)  # the scan itself stops for DURATION (wall clock)
+KINDS = PLANT_KINDS + IO_KINDS + RUNTIME_KINDS
+_SPEC = re.compile(r"^(?P<kind>[a-z_]+)(?::(?P<where>[a-z_]+))?@(?P<t>\d+(?:\.\d*)?)(?:\+(?P<d>\d+(?:\.\d*)?))?$")
+
+
+class InjectError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Injection:
+    kind: str
+    where: str | None
+    t_s: float
+    duration_s: float | None  # None: stays on
+
+    @property
+    def label(self) -> str:
+        return f"{self.kind}:{self.where}" if self.where else self.kind
+
+
+def parse_injection(text: str) -> Injection:
+    m = _SPEC.match(text.strip())
+    if not m:
+        raise InjectError(f"--inject {text!r}: expected KIND[:WHERE]@T[+DURATION], e.g. camera_dropout@6.0+0.5")
+    kind, where = m["kind"], m["where"]
+    if kind not in KINDS:
+        raise InjectError(f"--inject {text!r}: unknown fault kind {kind!r} (known: {', '.join(KINDS)})")
+    if kind in ("drive_fault", "cable_slack", "stale_can") and where not in MOTORS:
+        raise InjectError(f"--inject {text!r}: {kind} needs :top, :left or :right")
+    if kind == "blocked_scan" and m["d"] is None:
+        raise InjectError(f"--inject {text!r}: blocked_scan needs +DURATION")
+    return Injection(kind, where, float(m["t"]), float(m["d"]) if m["d"] else None)
+
+
+class Injector:
+    """Scan hook: switches each injection on at its time and off after its duration."""
+
+    def __init__(self, target: Target, injections: list[Injection]):
+        self.target = target
+        self.pending = sorted(injections, key=lambda i: i.t_s)
+        self.active: list[Injection] = []
+        self.applied: list[tuple[Injection, float]] = []  # (injection, time it took effect)
+
+    def __call__(self, t_s: float) -> None:
+        while self.pending and t_s >= self.pending[0].t_s - 1e-12:
+            inj = self.pending.pop(0)
+            if inj.kind == "blocked_scan":
+                time.sleep(inj.duration_s)  # the scan stops: only the watchdog can notice
+            elif not self.target.inject(inj.kind, inj.where, True):
+                raise InjectError(f"target {self.target.name!r} cannot inject {inj.label}")
+            else:
+                self.active.append(inj)
+            self.applied.append((inj, t_s))
+        for inj in list(self.active):
+            if inj.duration_s is not None and t_s >= inj.t_s + inj.duration_s - 1e-12:
+                self.target.inject(inj.kind, inj.where, False)
+                self.active.remove(inj)
+
+    @property
+    def first_time_s(self) -> float | None:
+        return self.applied[0][1] if self.applied else None

@@ -1,0 +1,278 @@
+"""Run and comparison reports: report.md with the paper's table layout, and the PNG plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .image import MOTORS
+from .trace import TraceWriter
+
+PHASES_SWING = ("1-2", "2-3", "3-4", "4-5", "5-6", "6-7")
+PHASES_PTP = ("1-2", "2-3", "3-5", "5-6", "6-7")
+# Deroo et al., Table 1 (consumed energy per subtask, J) and Table 2 (brake energy, J)
+PAPER_TABLE1 = {
+    "swing": {"top": (199.06, 7.16, 76.89, 27.97, 9.10, 11.15), "left": (71.22, 0.17, 0.0, 0.0, 0.0, 0.0),
+              "right": (6.27, 14.98, 0.01, 3.56, 0.15, 0.71),
+              "cumulative": (276.54, 298.85, 375.74, 407.27, 416.52, 428.38)},
+    "ptp": {"top": (183.87, 162.81, 94.76, 26.46, 18.80), "left": (62.85, 18.08, 21.59, 24.05, 24.45),
+            "right": (5.90, 47.77, 27.95, 6.40, 3.99), "cumulative": (263.35, 489.81, 616.02, 651.34, 674.54)},
+}
+PAPER_TABLE2 = {"ptp": {"left": 104.37, "right": 104.37, "top": 170.79, "total": 379.54},
+                "swing": {"left": 103.73, "right": 94.03, "top": 97.60, "total": 295.36}}
+PAPER_TOTAL = {"swing": 723.74, "ptp": 1054.08}
+
+
+def _phases(summary: dict) -> tuple[str, ...]:
+    return PHASES_SWING if summary["controller"] == "swing" else PHASES_PTP
+
+
+def _phase_rows(summary: dict) -> tuple[dict[str, list[float]], list[float]]:
+    keys = _phases(summary)
+    rows = {m: [summary["energy_J"]["motors"][m]["phases"].get(k, 0.0) for k in keys] for m in MOTORS}
+    cum, acc = [], 0.0
+    for i in range(len(keys)):
+        acc += sum(rows[m][i] for m in MOTORS)
+        cum.append(acc)
+    return rows, cum
+
+
+# -- plots ---------------------------------------------------------------------------------------
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _xy(trace: TraceWriter) -> tuple[list[float], list[float], str]:
+    if "truth.x" in trace.columns:
+        return trace.column("truth.x"), trace.column("truth.y"), "plant ground truth"
+    return trace.column("camera.x"), trace.column("camera.y"), "camera"
+
+
+def plot_trajectory(ax, summary: dict, trace: TraceWriter, title: str) -> None:
+    from matplotlib.patches import Rectangle
+
+    x, y, src = _xy(trace)
+    ax.plot(x, y, lw=1.2, label=f"box centre ({src})")
+    t = trace.column("t")
+    period = summary["scan_period_s"]
+    for mon in summary["monitors"]:
+        i = min(int(round(mon["t"] / period)), len(t) - 1)
+        ax.plot(x[i], y[i], "o", ms=6)
+        ax.annotate(str(mon["id"]), (x[i], y[i]), textcoords="offset points", xytext=(5, 5))
+    ax.add_patch(Rectangle((-0.1, 0.0), 0.2, 0.2, fc="0.85", ec="0.3", label="placed box"))
+    tx, ty = summary["target_position"]["x"], summary["target_position"]["y"]
+    ax.add_patch(Rectangle((tx - 0.1, ty - 0.1), 0.2, 0.2, fc="none", ec="g", ls="--", label="target"))
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="upper left")
+
+
+def _cumulative_energy(trace: TraceWriter, period: float) -> dict[str, list[float]]:
+    out = {}
+    for m in MOTORS:
+        acc, series = 0.0, []
+        for p in trace.column(f"{m}.power"):
+            if p > 0:
+                acc += p * period
+            series.append(acc)
+        out[m] = series
+    return out
+
+
+def plot_energy(ax, summary: dict, trace: TraceWriter, title: str) -> None:
+    t = trace.column("t")
+    cum = _cumulative_energy(trace, summary["scan_period_s"])
+    total = [a + b + c for a, b, c in zip(cum["top"], cum["left"], cum["right"], strict=True)]
+    for m in MOTORS:
+        ax.plot(t, cum[m], label=m)
+    ax.plot(t, total, "k", lw=1.5, label="all motors")
+    for mon in summary["monitors"]:
+        ax.axvline(mon["t"], color="0.7", lw=0.6)
+        ax.text(mon["t"], ax.get_ylim()[1] * 0.02, str(mon["id"]), fontsize=7)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("consumed energy [J]")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+
+
+def plot_brakes(ax, summary: dict, trace: TraceWriter, title: str) -> None:
+    t = trace.column("t")
+    for k, m in enumerate(MOTORS):
+        coil = trace.column(f"{m}.brake_coil")
+        held = trace.column(f"{m}.brake_engaged")
+        base = 2 * k
+        ax.fill_between(t, base, [base + 0.8 * c for c in coil], step="post", alpha=0.4, label=f"{m} coil energised")
+        ax.plot(t, [base + 0.8 * h for h in held], lw=0.8, color="k")
+    ax.set_yticks([0.4, 2.4, 4.4], [f"{m}" for m in MOTORS])
+    ax.set_xlabel("t [s]")
+    ax.set_title(title + " (shaded: coil on = brake released; line: brake holding)")
+    ax.legend(fontsize=7, loc="upper right")
+
+
+def write_run_plots(out_dir: Path, summary: dict, trace: TraceWriter) -> list[str]:
+    plt = _plt()
+    label = f"{summary['controller']} on {summary['target']}"
+    files = []
+    for name, fn, size in (("trajectory.png", plot_trajectory, (7, 6)), ("energy.png", plot_energy, (8, 4.5)),
+                           ("brakes.png", plot_brakes, (8, 3.5))):
+        fig, ax = plt.subplots(figsize=size)
+        fn(ax, summary, trace, f"{name.split('.')[0].capitalize()} — {label}")
+        fig.tight_layout()
+        fig.savefig(out_dir / name, dpi=110)
+        plt.close(fig)
+        files.append(name)
+    return files
+
+
+# -- reports -------------------------------------------------------------------------------------
+def _fmt(v: float | None) -> str:
+    return "—" if v is None else f"{v:.2f}"
+
+
+def write_run_report(out_dir: Path, summary: dict, trace: TraceWriter) -> None:
+    plots = write_run_plots(out_dir, summary, trace)
+    s, e = summary, summary["energy_J"]
+    keys = _phases(s)
+    rows, cum = _phase_rows(s)
+    lines = [f"# Run: {s['controller']} on {s['target']}", "",
+             f"- completed: **{s['completed']}**; task time {s['task_time_s']} s; simulated {s['sim_time_s']} s "
+             f"in {s['wall_time_s']} s wall ({s['scans']} scans of {s['scan_period_s'] * 1000:g} ms)",
+             f"- final position ({s['final_position']['x']:.4f}, {s['final_position']['y']:.4f}) m, "
+             f"target ({s['target_position']['x']}, {s['target_position']['y']}) m: "
+             f"error **{s['placement_error_mm']:.2f} mm**",
+             f"- energy: motors {e['motors_total']:.2f} J + brakes {e['brakes_total']:.2f} J = **{e['total']:.2f} J**",
+             f"- scan program time p50 {s['scan']['exec_us_p50']} µs, p99 {s['scan']['exec_us_p99']} µs, "
+             f"overruns {s['scan']['overruns']}"]
+    if s["fault"]:
+        f = s["fault"]
+        lines.append(f"- **FAULT** {f['kind']} (code {f['code']}) at t = {f['t']} s in {f['state']}, "
+                     f"detected after {f['detected_after_ms']} ms, safe state: {f['safe_state']}")
+    if s.get("peak_tension_N"):
+        lines.append("- peak cable tension: " + ", ".join(f"{m} {v:.1f} N" for m, v in s["peak_tension_N"].items())
+                     + " (break load 1950 N)")
+    lines += ["", "## Monitors", "", "| id | monitor | t [s] |", "|---|---|---|"]
+    lines += [f"| {m['id']} | {m['name']} | {m['t']:.3f} |" for m in s["monitors"]]
+    lines += ["", "## Consumed energy per phase [J]", "",
+              "| motor | " + " | ".join(keys) + " | total | net |", "|---" * (len(keys) + 3) + "|"]
+    for m in MOTORS:
+        lines.append(f"| {m} | " + " | ".join(f"{v:.2f}" for v in rows[m]) +
+                     f" | {e['motors'][m]['total']:.2f} | {e['motors'][m]['net']:.2f} |")
+    lines.append("| cumulative | " + " | ".join(f"{v:.2f}" for v in cum) + " | | |")
+    lines += ["", "## Brake coil energy [J]", "", "| top | left | right | total |", "|---|---|---|---|",
+              f"| {e['brakes']['top']:.2f} | {e['brakes']['left']:.2f} | {e['brakes']['right']:.2f} | "
+              f"{e['brakes_total']:.2f} |"]
+    if "truth" in e:
+        lines += ["", "Plant check (ground truth, not used by the controller): exactly integrated motor energy "
+                  + ", ".join(f"{m} {e['truth'][m]:.2f} J" for m in MOTORS)
+                  + "; copper loss " + ", ".join(f"{m} {e['copper'][m]:.2f} J" for m in MOTORS) + "."]
+    lines += [""] + [f"![{p}]({p})" for p in plots] + [""]
+    (out_dir / "report.md").write_text("\n".join(lines))
+
+
+def write_comparison(out: Path, cfg, swing: dict, ptp: dict, sweep: list[dict] | None = None) -> dict:
+    total_s, total_p = swing["energy_J"]["total"], ptp["energy_J"]["total"]
+    saving = 100.0 * (total_p - total_s) / total_p if total_p else 0.0
+    comparison = {"swing": swing, "ptp": ptp, "savings_percent": round(saving, 2),
+                  "swing_total_J": total_s, "ptp_total_J": total_p,
+                  "paper": {"swing_total_J": PAPER_TOTAL["swing"], "ptp_total_J": PAPER_TOTAL["ptp"],
+                            "savings_percent": round(100 * (1 - PAPER_TOTAL["swing"] / PAPER_TOTAL["ptp"]), 2)},
+                  "mass_sweep": sweep or []}
+    from .app import write_json_atomic
+
+    write_json_atomic(out / "comparison.json", comparison)
+    _comparison_plots(out)
+    (out / "report.md").write_text(_comparison_markdown(comparison))
+    return comparison
+
+
+def _comparison_plots(out: Path) -> None:
+    plt = _plt()
+    runs = {}
+    for name in ("swing", "ptp"):
+        tr = TraceWriter(None, (), 1)
+        tr.columns, tr.rows = _read_trace(out / name / "trace.csv")
+        runs[name] = (json.loads((out / name / "summary.json").read_text()), tr)
+    for fname, fn in (("trajectories.png", plot_trajectory), ("energy.png", plot_energy), ("brakes.png", plot_brakes)):
+        fig, axes = plt.subplots(1, 2, figsize=(14, 5))
+        for ax, name in zip(axes, ("swing", "ptp"), strict=True):
+            s, tr = runs[name]
+            fn(ax, s, tr, f"{'Swing (proposed)' if name == 'swing' else 'PTP'}")
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=100)
+        plt.close(fig)
+
+
+def _read_trace(path: Path) -> tuple[tuple[str, ...], list[tuple]]:
+    with open(path) as fh:
+        cols = tuple(fh.readline().strip().split(","))
+        rows = [tuple(float(v) for v in line.split(",")) for line in fh]
+    return cols, rows
+
+
+def _comparison_markdown(c: dict) -> str:
+    sw, pt = c["swing"], c["ptp"]
+    rs, cs = _phase_rows(sw)
+    rp, cp = _phase_rows(pt)
+    head = "| | | 1→2 | 2→3 | 3→4 | 4→5 | 5→6 | 6→7 |"
+    lines = ["# Swing vs PTP: energy comparison", "",
+             f"Same config, same plant, same drives. Swing task time {sw['task_time_s']} s, PTP {pt['task_time_s']} s "
+             f"(PTP scaled to the swing's time; lift and drop at the same speed).", "",
+             f"**Total: swing {c['swing_total_J']:.2f} J vs PTP {c['ptp_total_J']:.2f} J — saving "
+             f"{c['savings_percent']:.1f} %** (paper: 723.74 J vs 1054.08 J, "
+             f"{c['paper']['savings_percent']:.1f} %).", "",
+             "## Table 1 — consumed motor energy per subtask [J] (ours, paper in brackets)", "", head,
+             "|---|---|---|---|---|---|---|---|"]
+
+    def cells(vals_ours: list[float], vals_paper: tuple, merged: bool) -> str:
+        if merged:  # PTP merges 3→4 and 4→5 into 3→5
+            o = [vals_ours[0], vals_ours[1], vals_ours[2], vals_ours[3], vals_ours[4]]
+            p = list(vals_paper)
+            parts = [f"{o[0]:.2f} ({p[0]:.2f})", f"{o[1]:.2f} ({p[1]:.2f})", f"{o[2]:.2f} ({p[2]:.2f}) ⟵ 3→5 ⟶",
+                     "", f"{o[3]:.2f} ({p[3]:.2f})", f"{o[4]:.2f} ({p[4]:.2f})"]
+        else:
+            parts = [f"{o:.2f} ({p:.2f})" for o, p in zip(vals_ours, vals_paper, strict=True)]
+        return " | ".join(parts)
+
+    for m in MOTORS:
+        lines.append(f"| {m} | PTP | {cells(rp[m], PAPER_TABLE1['ptp'][m], True)} |")
+        lines.append(f"| | swing | {cells(rs[m], PAPER_TABLE1['swing'][m], False)} |")
+    lines.append(f"| total (cumulative) | PTP | {cells(cp, PAPER_TABLE1['ptp']['cumulative'], True)} |")
+    lines.append(f"| | swing | {cells(cs, PAPER_TABLE1['swing']['cumulative'], False)} |")
+    bs, bp = sw["energy_J"]["brakes"], pt["energy_J"]["brakes"]
+    lines += ["", "## Table 2 — brake coil energy [J] (ours, paper in brackets)", "",
+              "| | left | right | top | total |", "|---|---|---|---|---|",
+              f"| PTP | {bp['left']:.2f} ({PAPER_TABLE2['ptp']['left']}) | {bp['right']:.2f} "
+              f"({PAPER_TABLE2['ptp']['right']}) | {bp['top']:.2f} ({PAPER_TABLE2['ptp']['top']}) | "
+              f"{pt['energy_J']['brakes_total']:.2f} ({PAPER_TABLE2['ptp']['total']}) |",
+              f"| swing | {bs['left']:.2f} ({PAPER_TABLE2['swing']['left']}) | {bs['right']:.2f} "
+              f"({PAPER_TABLE2['swing']['right']}) | {bs['top']:.2f} ({PAPER_TABLE2['swing']['top']}) | "
+              f"{sw['energy_J']['brakes_total']:.2f} ({PAPER_TABLE2['swing']['total']}) |", "",
+              "## Totals, net energy, copper loss, peak tensions", "",
+              "| | motors consumed J | motors net J | copper loss J | brakes J | total J | peak tension top/left/right N |",
+              "|---|---|---|---|---|---|---|"]
+    for name, s in (("swing", sw), ("PTP", pt)):
+        e = s["energy_J"]
+        net = sum(e["motors"][m]["net"] for m in MOTORS)
+        cu = sum(e.get("copper", {}).values()) if e.get("copper") else None
+        pk = s.get("peak_tension_N") or {}
+        lines.append(f"| {name} | {e['motors_total']:.2f} | {net:.2f} | {_fmt(cu)} | {e['brakes_total']:.2f} | "
+                     f"{e['total']:.2f} | {' / '.join(f'{pk.get(m, 0):.0f}' for m in MOTORS)} |")
+    lines += ["", f"Placement error: swing {sw['placement_error_mm']:.2f} mm, PTP {pt['placement_error_mm']:.2f} mm.", ""]
+    if c["mass_sweep"]:
+        lines += ["## Payload mass sweep", "", "| mass kg | swing J | PTP J | saving % | both completed |",
+                  "|---|---|---|---|---|"]
+        for row in c["mass_sweep"]:
+            lines.append(f"| {row['mass']:g} | {row['swing_J']:.1f} | {row['ptp_J']:.1f} | {row['savings_percent']:.1f} |"
+                         f" {row['completed']} |")
+        lines.append("")
+    lines += ["## Plots", "", "![trajectories](trajectories.png)", "", "![energy](energy.png)", "",
+              "![brakes](brakes.png)", ""]
+    return "\n".join(lines)

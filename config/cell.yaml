@@ -30,7 +30,8 @@ cell:
     ip_address: 192.168.10.10      # IP of the TwinCAT IPC; on the IPC add a static route to this PC's
                                    # AMS Net ID (<cell PC IP>.1.1) pointing to the cell PC's IP
     port: 851                      # ADS port of the PLC runtime (851 = first TwinCAT 3 PLC instance)
-    timeout_ms: 20                 # [ms] one failed round trip → ADS_LOST; the link is point-to-point
+    timeout_ms: 50                 # [ms] one failed round trip → ADS_LOST (point-to-point link, TwinCAT
+                                   # answers in < 1 ms; the margin is for the cell PC's scheduling)
     watchdog_s: 0.050              # [s] the PLC program's heartbeat watchdog: no new nHeartbeat this long
                                    # → drive disabled, coils off (set the same value in the PLC's GVL)
     variables:                     # PLC symbol names exactly as in the TwinCAT project (case matters for
@@ -62,4 +63,6 @@ cell:
     time_factor: 1.0               # plant time per wall time; < 1 runs in slow motion for debugging
                                    # (the runtime must then pace its scan by the same factor)
     command_timeout_s: 0.100       # [s] emulated VESC firmware command timeout
+    ads_timeout_ms: 250            # [ms] ADS timeout against the pure-Python test server, whose tail
+                                   # latency follows the GIL and the VM (tens of ms)
     camera_host: 127.0.0.1         # loopback for the emulated camera

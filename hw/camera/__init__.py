@@ -1,0 +1,1 @@
+"""The camera tracker's UDP stream: receiver (cell side) and emulator (sender)."""

@@ -1,0 +1,244 @@
+"""CellTarget: the program's target on the real cell, composed of the real protocol drivers.
+
+- side motors: two VESCs on one CAN bus (hw/vesc/driver.py),
+- top axis and all three brake coils / brake feedback: TwinCAT over ADS (hw/ads/driver.py),
+- camera: UDP datagrams (hw/camera/udp.py).
+
+Time is the wall clock (`simulated_time = False`): `advance()` returns at once and the runtime
+paces the scan. `--target hw` builds it on the interfaces in config/cell.yaml
+(`CellTarget(cfg)`); `--target virtual` builds the same drivers against a `VirtualCell` started
+in-process (`CellTarget.virtual(cfg)`), so the program runs through the real protocols unchanged.
+
+A communication fault (VESC status older than `cell.vesc.status_timeout_s` → DRIVE_STALE, CAN
+bus error → CAN_LOST, failed ADS round trip → ADS_LOST) is latched into `InputImage.io_fault`,
+and from then on `write()` sends the safe outputs whatever it is asked: on a broken link the I/O
+layer cannot know whether the program still sees the plant, so it fails safe on its own (VESCs
+SET_CURRENT 0 = freewheel, top drive disabled, coils off → the normally-on brakes hold).
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from pathlib import Path
+
+import can
+
+from plc.config import CellConfig, CellIo
+from plc.faults import FaultCode
+from plc.image import SAFE_OUTPUT, InputImage, MotorFeedback, OutputImage
+from plc.target import Target, TargetError
+
+from .ads.driver import AdsFeedback, AdsLost, TwinCatAds
+from .ads.emulator import AdsServer
+from .camera.udp import CameraReceiver
+from .vesc.driver import VescDriver
+from .virtual_cell import VirtualCell
+
+_SIDES = ("left", "right")
+
+
+def virtual_io(io: CellIo, channel: str | None = None) -> CellIo:
+    """The I/O map of the virtual cell: the real map with loopback endpoints and a private CAN
+    channel (python-can virtual channels are process-global, so each cell gets a unique name)."""
+    return io.model_copy(update={
+        "vesc": io.vesc.model_copy(update={
+            "interface": "virtual", "channel": channel or f"cablecell-{uuid.uuid4().hex[:12]}",
+            "command_timeout_s": io.virtual.command_timeout_s}),
+        "ads": io.ads.model_copy(update={"ams_net_id": "127.0.0.1.1.1", "ip_address": "127.0.0.1",
+                                         "timeout_ms": io.virtual.ads_timeout_ms}),
+        "camera": io.camera.model_copy(update={"bind_host": io.virtual.camera_host, "port": 0}),
+    })
+
+
+class CellTarget(Target):
+    simulated_time = False
+
+    def __init__(self, cfg: CellConfig, io: CellIo | None = None, *, virtual_cell: bool = False,
+                 can_log: Path | None = None, ads_server: AdsServer | None = None,
+                 fmu_path: Path | None = None, profile: bool = False):
+        """`io` defaults to cfg.cell (hw) or its virtual_io() (virtual_cell=True). `ads_server`: an
+        already running ADS test server to use for the virtual cell (tests share one per session)."""
+        self.cfg = cfg
+        self.name = "virtual" if virtual_cell else "hw"
+        self.io = io or (virtual_io(cfg.cell) if virtual_cell else cfg.cell)
+        self._virtual_wanted = virtual_cell
+        self._ads_server = ads_server
+        self._fmu_path = fmu_path
+        self._can_log_path = can_log
+        self.virtual: VirtualCell | None = None
+        self.camera: CameraReceiver | None = None
+        self.bus: can.BusABC | None = None
+        self.vesc: VescDriver | None = None
+        self.ads: TwinCatAds | None = None
+        self._can_log: can.CanutilsLogWriter | None = None
+        self._t0 = 0.0
+        self._ads_fb = AdsFeedback(0.0, 0.0, 0.0, 0.0, 0.0, False, False, (True, True, True))
+        self.fault = FaultCode.NONE  # the first communication fault, latched
+        self.fault_t_s: float | None = None
+        self.profile: dict[str, list[float]] | None = (
+            {k: [] for k in ("vesc_read", "ads_read", "camera_read", "vesc_write", "ads_write")}
+            if profile else None)
+
+    @classmethod
+    def virtual(cls, cfg: CellConfig, **kwargs) -> CellTarget:
+        return cls(cfg, virtual_cell=True, **kwargs)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        io = self.io
+        try:
+            self.camera = CameraReceiver(io.camera.bind_host, io.camera.port)
+            if self._virtual_wanted:
+                self.virtual = VirtualCell(self.cfg, io, self.camera.address, self._ads_server,
+                                           self._fmu_path)
+                self.virtual.start()
+            if self._can_log_path is not None:
+                self._can_log = can.CanutilsLogWriter(self._can_log_path, channel=io.vesc.channel)
+            self.bus = can.Bus(interface=io.vesc.interface, channel=io.vesc.channel, bitrate=io.vesc.bitrate)
+            self.vesc = VescDriver(self.bus, {"left": io.vesc.left, "right": io.vesc.right},
+                                   io.vesc.status_timeout_s,
+                                   logger=self._can_log.on_message_received if self._can_log else None)
+            self.ads = TwinCatAds(io.ads)
+            try:
+                self.ads.open()
+            except Exception as exc:
+                raise TargetError(f"ADS connection to {io.ads.ams_net_id} failed: {exc}",
+                                  FaultCode.ADS_LOST) from exc
+            self._t0 = time.monotonic()
+            self._wait_first_status()
+        except BaseException:
+            self.close()
+            raise
+
+    def _wait_first_status(self, timeout_s: float = 2.0) -> None:
+        """The first read() must succeed: wait (bounded) until both VESCs have reported."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.vesc.poll()
+            if all(self.vesc.feedback(s).age_s <= self.io.vesc.status_timeout_s for s in _SIDES):
+                return
+            if time.monotonic() > deadline:
+                missing = [s for s in _SIDES if self.vesc.feedback(s).age_s > self.io.vesc.status_timeout_s]
+                raise TargetError(f"no VESC status from {missing} on {self.io.vesc.channel}",
+                                  FaultCode.DRIVE_STALE)
+            time.sleep(0.001)
+
+    def close(self) -> None:
+        """Safe state: SET_CURRENT 0 to both VESCs, top drive disabled and coils off over ADS."""
+        if self.vesc is not None:
+            self.vesc.release_all()
+        if self.ads is not None:
+            self.ads.safe()
+            self.ads.close()
+            self.ads = None
+        if self.virtual is not None:
+            # let the emulated devices take in the safe commands before they are torn down
+            s0, deadline = self.virtual.steps, time.monotonic() + 0.2
+            while self.virtual.steps < s0 + 3 and self.virtual.error is None and time.monotonic() < deadline:
+                time.sleep(0.001)
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+        if self._can_log is not None:
+            self._can_log.stop()
+            self._can_log = None
+        if self.virtual is not None:
+            self.virtual.stop()
+            self.virtual = None
+        if self.camera is not None:
+            self.camera.close()
+            self.camera = None
+
+    # -- the scan ----------------------------------------------------------------------------
+    def _latch(self, code: FaultCode, t_s: float) -> None:
+        if self.fault == FaultCode.NONE and code != FaultCode.NONE:
+            self.fault, self.fault_t_s = code, t_s
+
+    def read(self) -> InputImage:
+        prof = self.profile
+        c0 = time.perf_counter()
+        self.vesc.poll()
+        left, right = self.vesc.feedback("left"), self.vesc.feedback("right")
+        c1 = time.perf_counter()
+        t = time.monotonic() - self._t0
+        ads_age = 0.0
+        try:
+            self._ads_fb = self.ads.read()
+        except AdsLost:
+            self._latch(FaultCode.ADS_LOST, t)
+            ads_age = float("inf")
+        c2 = time.perf_counter()
+        cam = self.camera.poll()
+        c3 = time.perf_counter()
+        if prof is not None:
+            prof["vesc_read"].append(c1 - c0)
+            prof["ads_read"].append(c2 - c1)
+            prof["camera_read"].append(c3 - c2)
+        self._latch(left.fault, t)
+        self._latch(right.fault, t)
+        a = self._ads_fb
+        return InputImage(
+            t_s=t,
+            top=MotorFeedback(a.angle_rad, a.speed_rad_s, a.current_A, a.voltage_V, a.power_W,
+                              a.brake_engaged[0], ads_age, a.drive_error or a.watchdog_tripped),
+            left=MotorFeedback(left.angle_rad, left.speed_rad_s, left.current_A, left.voltage_V, left.power_W,
+                               a.brake_engaged[1], left.age_s, left.fault != FaultCode.NONE),
+            right=MotorFeedback(right.angle_rad, right.speed_rad_s, right.current_A, right.voltage_V,
+                                right.power_W, a.brake_engaged[2], right.age_s,
+                                right.fault != FaultCode.NONE),
+            camera_x_m=cam.x_m, camera_y_m=cam.y_m, camera_frame=cam.frame, camera_age_s=cam.age_s,
+            io_fault=int(self.fault),
+        )
+
+    def write(self, out: OutputImage) -> None:
+        if self.fault != FaultCode.NONE:
+            out = SAFE_OUTPUT
+        c0 = time.perf_counter()
+        self.vesc.send("left", out.left)
+        self.vesc.send("right", out.right)
+        c1 = time.perf_counter()
+        if self.vesc.bus_error:
+            self._latch(FaultCode.CAN_LOST, time.monotonic() - self._t0)
+        try:
+            self.ads.write(out.top, (out.top.brake_coil, out.left.brake_coil, out.right.brake_coil))
+        except AdsLost:
+            self._latch(FaultCode.ADS_LOST, time.monotonic() - self._t0)
+        if self.profile is not None:
+            self.profile["vesc_write"].append(c1 - c0)
+            self.profile["ads_write"].append(time.perf_counter() - c1)
+
+    def advance(self, period_s: float) -> None:
+        """Wall-clock target: time passes by itself; the runtime sleeps to the next deadline."""
+        if self.virtual is not None and self.virtual.error is not None:
+            raise TargetError(f"virtual cell plant failed: {self.virtual.error}", FaultCode.PLANT)
+
+    # -- truth, counters, faults (virtual cell only for truth and injection) -------------------
+    def truth_names(self) -> tuple[str, ...]:
+        return self.virtual.truth_names() if self.virtual is not None else ()
+
+    def truth(self) -> dict[str, float] | None:
+        return self.virtual.truth() if self.virtual is not None else None
+
+    def reset_scenario(self) -> None:
+        if self.virtual is None:
+            raise NotImplementedError("the real cell cannot reset the scenario")
+        self.virtual.reset_scenario()
+
+    def io_counters(self) -> dict[str, int]:
+        return {
+            "can_tx": self.vesc.can_tx if self.vesc else 0,
+            "can_rx": self.vesc.can_rx if self.vesc else 0,
+            "ads_round_trips": self.ads.round_trips if self.ads else 0,
+            "camera_frames": self.camera.frames if self.camera else 0,
+        }
+
+    def inject(self, kind: str, where: str | None, active: bool) -> bool:
+        return self.virtual.inject(kind, where, active) if self.virtual is not None else False
+
+
+def make_cell_target(cfg: CellConfig, kind: str, can_log: Path | None = None) -> CellTarget:
+    """`--target virtual|hw` → the CellTarget (not started)."""
+    if kind not in ("virtual", "hw"):
+        raise ValueError(f"unknown cell target {kind!r}")
+    return CellTarget(cfg, virtual_cell=(kind == "virtual"), can_log=can_log)

@@ -1,0 +1,1 @@
+"""VESC motor controllers on CAN: codec (plain functions), driver, emulator."""

@@ -237,8 +237,14 @@ class CellTarget(Target):
         return self.virtual.inject(kind, where, active) if self.virtual is not None else False
 
 
-def make_cell_target(cfg: CellConfig, kind: str, can_log: Path | None = None) -> CellTarget:
-    """`--target virtual|hw` → the CellTarget (not started)."""
-    if kind not in ("virtual", "hw"):
-        raise ValueError(f"unknown cell target {kind!r}")
-    return CellTarget(cfg, virtual_cell=(kind == "virtual"), can_log=can_log)
+def make_cell_target(cfg: CellConfig, kind: str, can_log: Path | None = None,
+                     time_factor: float = 1.0) -> CellTarget:
+    """`--target virtual|hw` → the CellTarget (not started). `time_factor` paces the virtual
+    cell's plant (the runtime's --pace); the real cell ignores it."""
+    if kind == "hw":
+        return CellTarget(cfg, can_log=can_log)
+    if kind == "virtual":
+        io = virtual_io(cfg.cell)
+        io = io.model_copy(update={"virtual": io.virtual.model_copy(update={"time_factor": time_factor})})
+        return CellTarget(cfg, io, virtual_cell=True, can_log=can_log)
+    raise ValueError(f"unknown cell target {kind!r}")

@@ -54,6 +54,9 @@ motors:
     brake_release_delay_s: 0.040 # [datasheet]
     brake_normally_on: true      # [paper]
     brake_coil_power_W: 11.0     # [paper]
+    bus_voltage_V: 560.0         # [datasheet] AX5203 DC link from 400 V mains
+    drive_idle_W: 12.0           # [calibration, Table 1 swing top total 331 J] stage losses of the enabled axis (logic, gate drive, fan)
+    drive_loss_V: 2.0            # [calibration, Table 1] stage losses per A of motor current (switching, conduction)
   left:                          # 188 W BLDC on VESC, gear 8 × 30/16, shaft radius 8 mm [paper]
     torque_constant_Nm_A: 0.0153 # [DESIGN] 15,000 rpm unloaded at 24 V: kE = 24 / 1571
     resistance_ohm: 0.25         # [assumption] winding + VESC FETs + wiring
@@ -74,6 +77,9 @@ motors:
     brake_release_delay_s: 0.025 # [assumption]
     brake_normally_on: true      # [paper] treated as normally-on for the energy analysis
     brake_coil_power_W: 8.0      # [paper]
+    bus_voltage_V: 24.0          # [assumption] VESC supply
+    drive_idle_W: 0.5            # [calibration, Table 1 swing left 1-2 71 J / right 6.3 J] VESC stage losses while enabled
+    drive_loss_V: 5.4            # [calibration, Table 1 swing left 1-2 71 J / right 6.3 J] VESC losses per A of motor current
   right:
     torque_constant_Nm_A: 0.0153
     resistance_ohm: 0.25
@@ -94,6 +100,9 @@ motors:
     brake_release_delay_s: 0.025
     brake_normally_on: true
     brake_coil_power_W: 8.0
+    bus_voltage_V: 24.0
+    drive_idle_W: 0.5
+    drive_loss_V: 5.4
 
 camera:                          # [paper] 150 Hz, ±1 mm
   rate_hz: 150.0

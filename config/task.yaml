@@ -19,18 +19,20 @@ controller:
   startup_s: 0.20             # [s] brakes released and drives enabled before monitor 1 may fire
   lift_speed_m_s: 0.10        # [m/s] lift and drop speed (both methods) [assumption: ≈ 4 s lift as the paper's brake times imply]
   accel_m_s2: 0.25            # [m/s²] ramps of the feed-forward profiles
-  position_gain_1_s: 4.0      # [1/s] camera feedback around the feed-forward velocity
-  tension_current_A: 0.55     # [A] side motor reel-in current just above static friction (≈ 6 N on the cable)
+  lift_feedback_gain_1_s: 0.0 # [1/s] camera feedback in the lift; 0 = feed-forward only, as the paper
+  creep_speed_m_s: 0.02       # [m/s] after the lift profile, until the camera sees h_d (cable stretch)
+  tension_current_A: 0.30     # [A] side motor reel-in current just above static friction (0.1 A): ≈ 6 N on the cable
   swing_tension_current_A: 0.50  # [A] far-side reel-in current during the swing (≈ 11 N at the cable): taut at the apex, apex ≈ 0.32 m
   apex_speed_m_s: 0.03        # [m/s] monitor 3: horizontal speed below this after the swing has been faster
   drop_band_m: 0.015          # [m] width of the brake band above the drop x
   brake_min_dwell_s: 0.060    # [s] a brake command is held at least this long (its delays plus margin; wear)
+  slack_brake_m: 0.08          # [m] beyond the paper: the left brake holds while its cable hangs slack by more than this
   drop_payout_factor: 3.0    # brake again once the right cable pays out this much faster than a straight descent needs
   drop_offset_m: 0.06         # [m] drop x = target_x + this: lands clear of the neighbour
   impact_current_A: 0.025     # [A] monitor 4/7: top current step (vs its filtered value) that means impact
   impact_filter_s: 0.10       # [s] time constant of that filter
   clearance_m: 0.020          # [m] monitor 5: box bottom above the ground by this, plus the slide's arc
-  clear_speed_m_s: 0.03       # [m/s] slow lift for the clearance
+  clear_speed_m_s: 0.05       # [m/s] slow lift for the clearance
   contact_still_s: 0.15       # [s] monitor 6: horizontal motion stopped this long
   contact_speed_m_s: 0.01     # [m/s] ... below this speed
   place_speed_m_s: 0.05       # [m/s] final descent along the neighbour

@@ -28,7 +28,7 @@ _IN_REAL = tuple(f"{m}.{f}" for m in MOTORS for f in ("current_set", "speed_set"
 _IN_INT = tuple(f"{m}.mode" for m in MOTORS)
 _IN_BOOL = tuple(f"{m}.brake_coil" for m in MOTORS)
 _OUT_REAL_MEAS = (
-    *(f"{m}.{f}" for m in MOTORS for f in ("angle", "speed", "current", "voltage")),
+    *(f"{m}.{f}" for m in MOTORS for f in ("angle", "speed", "current", "voltage", "bus_voltage", "bus_current")),
     "camera.x", "camera.y",
 )
 TRUTH_REAL = tuple(v.name for v in VARIABLES if v.causality == "output" and v.name.startswith("truth.")
@@ -160,10 +160,11 @@ class FmuTarget(Target):
             self._cam_t = t
         return InputImage(
             t,
-            MotorFeedback(r[0], r[1], r[2], r[3], r[3] * r[2], bool(b[0])),
-            MotorFeedback(r[4], r[5], r[6], r[7], r[7] * r[6], bool(b[1])),
-            MotorFeedback(r[8], r[9], r[10], r[11], r[11] * r[10], bool(b[2])),
-            r[12], r[13], frame, t - self._cam_t,
+            # power as the drive reports what it draws: bus voltage × bus current
+            MotorFeedback(r[0], r[1], r[2], r[3], r[4] * r[5], bool(b[0])),
+            MotorFeedback(r[6], r[7], r[8], r[9], r[10] * r[11], bool(b[1])),
+            MotorFeedback(r[12], r[13], r[14], r[15], r[16] * r[17], bool(b[2])),
+            r[18], r[19], frame, t - self._cam_t,
         )
 
     def write(self, out: OutputImage) -> None:

@@ -45,6 +45,9 @@ _MOTOR_PARAMS = (
     ("brake_engage_delay_s", "brake_engage_delay", "s", "brake engage delay"),
     ("brake_release_delay_s", "brake_release_delay", "s", "brake release delay"),
     ("brake_coil_power_W", "brake_coil_power", "W", "brake coil power while energised"),
+    ("bus_voltage_V", "supply_voltage", "V", "drive DC bus (supply) voltage"),
+    ("drive_idle_W", "drive_idle", "W", "power the enabled drive's stage draws at zero current"),
+    ("drive_loss_V", "drive_loss_v", "V", "drive loss per ampere of motor current (W/A)"),
 )
 
 
@@ -77,6 +80,9 @@ def _table() -> tuple[Var, ...]:
             Var(f"{m}.voltage", "Real", "output", f"s.mot[{k}].voltage", "terminal voltage as the drive reports", "V"),
             Var(f"{m}.brake_engaged", "Boolean", "output", f"s.mot[{k}].brake_engaged",
                 "brake holding (after its delays)"),
+            Var(f"{m}.bus_voltage", "Real", "output", f"s.mot[{k}].bus_voltage", "drive DC input voltage", "V"),
+            Var(f"{m}.bus_current", "Real", "output", f"s.mot[{k}].bus_current",
+                "drive DC input current: bus V*I = motor V*I + drive losses", "A"),
         ]
     v += [
         Var("camera.x", "Real", "output", "s.cam_x", "tracked box x (sampled, quantised, delayed)", "m"),
@@ -91,9 +97,9 @@ def _table() -> tuple[Var, ...]:
         v += [
             Var(f"truth.tension_{m}", "Real", "output", f"s.mot[{k}].tension", "cable tension, 0 when slack", "N"),
             Var(f"truth.energy_{m}", "Real", "output", f"s.mot[{k}].energy",
-                "consumed electrical energy (positive part of V*I)", "J"),
+                "consumed electrical energy: positive part of bus V*I", "J"),
             Var(f"truth.energy_net_{m}", "Real", "output", f"s.mot[{k}].energy_net",
-                "net electrical energy (V*I, regeneration counted)", "J"),
+                "net electrical energy: bus V*I, regeneration counted", "J"),
             Var(f"truth.copper_{m}", "Real", "output", f"s.mot[{k}].copper", "copper loss energy R*I^2", "J"),
             Var(f"truth.cable_{m}", "Real", "output", f"s.mot[{k}].cable_len",
                 "unstretched free cable length", "m"),

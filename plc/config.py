@@ -88,6 +88,9 @@ class Motor(_Frozen):
     brake_release_delay_s: NonNeg
     brake_normally_on: bool
     brake_coil_power_W: NonNeg
+    bus_voltage_V: Pos
+    drive_idle_W: NonNeg
+    drive_loss_V: NonNeg
 
     @property
     def cable_m_per_rad(self) -> float:
@@ -134,13 +137,15 @@ class Controller(_Frozen):
     startup_s: NonNeg
     lift_speed_m_s: Pos
     accel_m_s2: Pos
-    position_gain_1_s: NonNeg
+    lift_feedback_gain_1_s: NonNeg
+    creep_speed_m_s: Pos
     tension_current_A: NonNeg
     swing_tension_current_A: NonNeg
     apex_speed_m_s: Pos
     drop_band_m: Pos
     drop_payout_factor: Pos
     brake_min_dwell_s: Pos
+    slack_brake_m: Pos
     drop_offset_m: float
     impact_current_A: Pos
     impact_filter_s: Pos

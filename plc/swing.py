@@ -3,6 +3,7 @@ and fine positioning by contact. Monitors (1)–(7) end the states; controllers 
 
 from __future__ import annotations
 
+from .controllers import Segment, cartesian
 from .fsm import TaskState as S
 from .image import InputImage, OutputImage
 from .kinematics import LEFT, RIGHT, TOP
@@ -35,12 +36,15 @@ class SwingProgram(Program):
         self.lift_height = cfg.task.lift_height
         self.x_drop = cfg.task.target_x + c.drop_offset_m
         self.profile: Trapezoid | None = None
+        self.segment: Segment | None = None
         self.profile_t0 = 0.0
         self.start_xy = (0.0, 0.0)
         self.swing_x_max = -1e9
         self.swing_right_peak = 0.0
         self.drop_right_braked = True
         self.drop_switch_t = 0.0
+        self.left_braked = False
+        self.left_switch_t = 0.0
         self.clear_y = 0.0
         self.contact_x_ref = 0.0
         self.motion_t0: float | None = None
@@ -83,7 +87,7 @@ class SwingProgram(Program):
             self.est.reset_current_filter()
 
     def _profile_done(self, t: float) -> bool:
-        return self.profile is not None and t - self.profile_t0 >= self.profile.duration_s
+        return self.segment is not None and self.segment.done(t)
 
     def _apex(self, e) -> bool:
         """Direction of motion reverses: the far cable stops reeling in, or x turns back."""
@@ -99,8 +103,7 @@ class SwingProgram(Program):
         t = img.t_s
         c = self.c
         if state == S.LIFT:
-            self.profile = Trapezoid(self.lift_height - e.y, c.lift_speed_m_s, c.accel_m_s2)
-            self.profile_t0 = t
+            self.segment = Segment.between((e.x, e.y), (e.x, self.lift_height), t, c.lift_speed_m_s, c.accel_m_s2)
         elif state == S.SWING:
             self.swing_x_max, self.swing_right_peak = e.x, 0.0
         elif state == S.DROP:
@@ -120,24 +123,20 @@ class SwingProgram(Program):
             self.profile = Trapezoid(-(e.y - self.half_h) - 0.02, c.place_speed_m_s, c.accel_m_s2)
             self.profile_t0 = t
 
+    def _left_after_swing(self, t: float):
+        """Beyond the paper: once the left cable hangs slack by more than slack_brake_m (encoder
+        length minus camera distance) it carries nothing, so its brake may hold and its coil save
+        power; released again before the slack is used up by the box moving away."""
+        c, slack = self.c, self.est.slack_m(LEFT)
+        want = slack > c.slack_brake_m if not self.left_braked else slack > c.slack_brake_m / 2
+        if want != self.left_braked and t - self.left_switch_t >= c.brake_min_dwell_s:
+            self.left_braked, self.left_switch_t = want, t
+        return HELD if self.left_braked else FREE
+
     # -- controllers ---------------------------------------------------------------------------------
-    def _cartesian(self, vx: float, vy: float, side: int) -> tuple[float, float]:
-        e = self.est
-        return self.geo.reel_speed(TOP, e.x, e.y, vx, vy), self.geo.reel_speed(side, e.x, e.y, vx, vy)
-
-    def _tension_or_free(self, k: int, vx: float, vy: float, amps: float) -> object:
-        """Non-driven side: a current just above friction when its cable must reel in, else free."""
-        e = self.est
-        return current(amps) if self.geo.reel_speed(k, e.x, e.y, vx, vy) > 0 else FREE
-
-    def _profile_velocity(self, t: float, x_ref: float | None) -> tuple[float, float]:
-        """Feed-forward along y plus camera feedback on both axes around the reference."""
-        e, c = self.est, self.c
-        s, v = self.profile.at(t - self.profile_t0)
-        y_ref = self.start_xy[1] + s
-        vy = v + c.position_gain_1_s * (y_ref - e.y)
-        vx = 0.0 if x_ref is None else c.position_gain_1_s * (x_ref - e.x)
-        return vx, vy
+    def _vertical(self, t: float) -> float:
+        """Feed-forward vertical speed of the present profile."""
+        return self.profile.at(t - self.profile_t0)[1]
 
     def control(self, state: S, img: InputImage) -> OutputImage:
         e, c = self.est, self.c
@@ -146,20 +145,18 @@ class SwingProgram(Program):
             # brakes released, drives holding still: ready for monitor (1)
             return OutputImage(velocity(0.0), velocity(0.0), current(c.tension_current_A))
         if state == S.LIFT:
-            vx, vy = self._profile_velocity(t, self.start_xy[0])
-            side = self.geo.side_in_half_plane(e.x)
-            other = RIGHT if side == LEFT else LEFT
-            w_top, w_side = self._cartesian(vx, vy, side)
-            cmds = {TOP: velocity(w_top), side: velocity(w_side),
-                    other: self._tension_or_free(other, vx, vy, c.tension_current_A)}
-            return OutputImage(cmds[TOP], cmds[LEFT], cmds[RIGHT])
+            # the paper lifts with a feed-forward Cartesian velocity (gain 0: no position tracking)
+            vx, vy = self.segment.velocity(t, e.x, e.y, c.lift_feedback_gain_1_s)
+            if self.segment.done(t) and e.y < self.lift_height:
+                vy = c.creep_speed_m_s  # cable stretch left it short: creep on until monitor (2) sees h_d
+            return cartesian(self.geo, e.x, e.y, vx, vy, c.tension_current_A)
         if state == S.SWING:
             self.swing_x_max = max(self.swing_x_max, e.x)
             self.swing_right_peak = max(self.swing_right_peak, e.speed[RIGHT])
             return OutputImage(brake_then_off(img.top, velocity(0.0)), FREE, current(c.swing_tension_current_A))
         if state == S.DROP:
             self._note_motion(img.top, t)
-            s, v = self.profile.at(t - self.profile_t0)
+            v = self._vertical(t)
             w_top = self.geo.reel_speed(TOP, e.x, e.y, 0.0, v)
             # one-sided band: released above it the box swings back towards x = 0 from near rest, and is
             # caught again after a short travel, before it has gathered speed
@@ -176,18 +173,16 @@ class SwingProgram(Program):
                 self.drop_right_braked, self.drop_switch_t = want, t  # a brake needs time to act
             right = (brake_then_off(img.right, current(c.swing_tension_current_A))
                      if self.drop_right_braked else FREE)
-            return OutputImage(release_then(img.top, velocity(w_top)), FREE, right)
-        if state == S.CLEAR:
-            s, v = self.profile.at(t - self.profile_t0)
-            w_top, w_right = self._cartesian(0.0, v, RIGHT)
-            return OutputImage(velocity(w_top), FREE, release_then(img.right, velocity(w_right)))
+            return OutputImage(release_then(img.top, velocity(w_top)), self._left_after_swing(t), right)
+        if state == S.CLEAR:  # straight up, top + right driven (feed-forward), the left stays free
+            out = cartesian(self.geo, e.x, e.y, 0.0, self._vertical(t), 0.0, side=RIGHT)
+            return OutputImage(out.top, self._left_after_swing(t), release_then(img.right, out.right))
         if state == S.SLIDE:
-            return OutputImage(brake_then_off(img.top, velocity(0.0)), FREE, FREE)
-        if state == S.PLACE:
+            return OutputImage(brake_then_off(img.top, velocity(0.0)), self._left_after_swing(t), FREE)
+        if state == S.PLACE:  # straight down along the neighbour, top + right driven (feed-forward)
             self._note_motion(img.top, t)
-            s, v = self.profile.at(t - self.profile_t0)
-            w_top, w_right = self._cartesian(0.0, v, RIGHT)
-            return OutputImage(release_then(img.top, velocity(w_top)), FREE, velocity(w_right))
+            out = cartesian(self.geo, e.x, e.y, 0.0, self._vertical(t), 0.0, side=RIGHT)
+            return OutputImage(release_then(img.top, out.top), self._left_after_swing(t), out.right)
         if state == S.DONE:
             return OutputImage(brake_then_off(img.top, velocity(0.0)), HELD, brake_then_off(img.right, FREE))
         raise AssertionError(f"no controller for {state!r}")

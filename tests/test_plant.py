@@ -316,23 +316,40 @@ def test_voltage_limit_clips_speed(fmu_path):
     assert -800.0 < w[-1] < -750.0
 
 
-def test_power_integrates_to_energy(fmu_path):
-    def command(t):
-        w = 200.0 if t < 1.0 else (-200.0 if t < 2.0 else 0.0)
-        top = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=w, brake_coil=True)
-        left = MotorCommand(DriveMode.CURRENT, current_set_A=8.0 + 6.0 * math.sin(2 * math.pi * 2 * t))
-        return OutputImage(top, left, HOLD)
+def _energy_command(t):
+    w = 200.0 if t < 1.0 else (-200.0 if t < 2.0 else 0.0)
+    top = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=w, brake_coil=True)
+    left = MotorCommand(DriveMode.CURRENT, current_set_A=8.0 + 6.0 * math.sin(2 * math.pi * 2 * t))
+    return OutputImage(top, left, HOLD)
 
-    tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0"], command, 2.5)
+
+def test_power_integrates_to_energy(fmu_path):
+    """Bus power (what the drive draws: motor V·I + its stage losses) sampled every 1 ms integrates to
+    truth.energy_M within 1 %; the stage losses follow the drive-loss parameters."""
+    tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0"], _energy_command, 2.5)
     for m in ("top", "left"):
-        p = tr[f"{m}.voltage"] * tr[f"{m}.current"]
-        assert np.array_equal(p, tr[f"{m}.power"])
-        consumed = np.sum(np.clip(p, 0.0, None)) * DT
+        mp = getattr(tr.cfg.motors, m)
+        p_motor = tr[f"{m}.voltage"] * tr[f"{m}.current"]
+        p_bus = tr[f"{m}.power"]  # FmuTarget reports bus_voltage × bus_current, as a drive does
+        losses = mp.drive_idle_W + mp.drive_loss_V * np.abs(tr[f"{m}.current"])
+        assert np.allclose(p_bus, p_motor + losses, rtol=1e-9, atol=1e-9)  # enabled all along
+        consumed = np.sum(np.clip(p_bus, 0.0, None)) * DT
         assert tr[f"truth.energy_{m}"][-1] > 20.0
         assert consumed == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=0.01)
     assert np.sum(tr["top.power"]) * DT == pytest.approx(tr["truth.energy_net_top"][-1], rel=0.01)
-    assert np.min(tr["top.power"]) < 0.0 < np.max(tr["top.power"])  # lowering regenerates at times
     assert tr["truth.energy_right"][-1] == 0.0  # disabled drive: no drive power
+
+
+def test_motor_power_integrates_to_energy_without_drive_losses(fmu_path):
+    """With the drive losses set to zero the motor's own V·I is the energy, and lowering regenerates."""
+    zero = [f"motors.{m}.{k}=0" for m in ("top", "left") for k in ("drive_idle_W", "drive_loss_V")]
+    tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0", *zero], _energy_command, 2.5)
+    for m in ("top", "left"):
+        p = tr[f"{m}.voltage"] * tr[f"{m}.current"]
+        assert np.allclose(p, tr[f"{m}.power"], rtol=1e-9, atol=1e-9)
+        consumed = np.sum(np.clip(p, 0.0, None)) * DT
+        assert consumed == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=0.01)
+    assert np.min(tr["top.power"]) < 0.0 < np.max(tr["top.power"])  # lowering regenerates at times
 
 
 # -- 6. contact ----------------------------------------------------------------------------------

@@ -82,7 +82,13 @@ static void drive_step(const MotorParams *mp, const MotorInputs *in, MotorState 
                              (mp->voltage_max - back_emf) / mp->resistance);
     }
     ms->voltage = mp->resistance * ms->current + back_emf;
+    /* What the drive draws from its DC bus: the motor's V*I plus the power stage's own losses while
+     * it is enabled (idle: logic, gate drive, fan; per amp: switching and conduction). A disabled
+     * drive draws nothing here (its logic supply is not part of the motor's energy). */
     double power = ms->voltage * ms->current;
+    if (mode != 0) power += mp->drive_idle + mp->drive_loss_v * fabs(ms->current);
+    ms->bus_voltage = mp->supply_voltage;
+    ms->bus_current = mp->supply_voltage > 0.0 ? power / mp->supply_voltage : 0.0;
     ms->energy_net += power * h;
     if (power > 0.0) ms->energy += power * h;
     ms->copper += mp->resistance * ms->current * ms->current * h;

@@ -14,6 +14,7 @@ typedef struct {
     double friction_coulomb, friction_load_ratio, friction_viscous;
     double current_max, voltage_max, speed_max, speed_kp, speed_ki, current_tau;
     double brake_torque, brake_engage_delay, brake_release_delay, brake_coil_power;
+    double supply_voltage, drive_idle, drive_loss_v;  /* drive DC input and its losses */
     int brake_normally_on;
 } MotorParams;
 
@@ -44,6 +45,7 @@ typedef struct {
 
 typedef struct {
     double angle, speed, current, voltage;
+    double bus_voltage, bus_current;  /* drive DC input [V], [A]: bus V*I = motor V*I + drive losses */
     double integ;             /* speed-loop integrator [A] */
     double tension, cable_len, cable0;
     double energy, energy_net, copper;

@@ -1,0 +1,110 @@
+"""The PTP baseline (paper §5): point-to-point moves with trapezoidal profiles, position-tracked by
+the same Cartesian controller, every brake coil energised the whole run, no contact monitors.
+
+Segments: vertical lift (1→2), horizontal transport (2→3), vertical drop to just above the ground
+(3→5; the paper merges 3→4 and 4→5), horizontal move to the final x (5→6), vertical set-down (6→7).
+Lift and drop run at the swing method's speed; the other three are scaled so the whole task takes
+as long as the swing method's, without exceeding the motors' speed limits. As in a classic robot
+program every drive stays enabled throughout: the non-driven side holds its tension current.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .config import CellConfig
+from .controllers import Segment, cartesian
+from .fsm import TaskState as S
+from .image import OutputImage
+from .monitors import Monitor
+from .profiles import Trapezoid, trapezoid_for_duration
+from .program import Program, brake_then_off, current, velocity
+
+ARRIVE_TOLERANCE_M = 0.003  # a segment ends when its profile has run out and the camera agrees
+
+
+class PtpError(ValueError):
+    """The PTP timing cannot be met (e.g. it would exceed a motor's speed limit)."""
+
+
+class PtpProgram(Program):
+    method = "ptp"
+    table = {
+        (S.STARTUP, 1): S.LIFT,
+        (S.LIFT, 2): S.TRANSPORT,
+        (S.TRANSPORT, 3): S.DROP,
+        (S.DROP, 5): S.SHIFT,
+        (S.SHIFT, 6): S.PLACE,
+        (S.PLACE, 7): S.DONE,
+    }
+    MOVES = {S.LIFT: 2, S.TRANSPORT: 3, S.DROP: 5, S.SHIFT: 6, S.PLACE: 7}
+
+    def __init__(self, cfg: CellConfig, total_time_s: float | None = None):
+        c, p = cfg.controller, cfg.ptp
+        self.c, self.p = c, p
+        half_h = cfg.box.height_m / 2
+        x0, y0 = cfg.payload.x0, cfg.payload.y0
+        h, tx = cfg.task.lift_height, cfg.task.target_x
+        x_drop = tx + c.drop_offset_m
+        hover = half_h + p.hover_m
+        self.waypoints = {S.LIFT: ((x0, y0), (x0, h)), S.TRANSPORT: ((x0, h), (x_drop, h)),
+                          S.DROP: ((x_drop, h), (x_drop, hover)), S.SHIFT: ((x_drop, hover), (tx, hover)),
+                          S.PLACE: ((tx, hover), (tx, half_h))}
+        lift = Trapezoid(h - y0, c.lift_speed_m_s, c.accel_m_s2)
+        drop = Trapezoid(h - hover, c.lift_speed_m_s, c.accel_m_s2)  # segments run along their own direction
+        self.profiles: dict[S, Trapezoid] = {S.LIFT: lift, S.DROP: drop}
+        scaled = (S.TRANSPORT, S.SHIFT, S.PLACE)
+        lengths = {s: math.dist(*self.waypoints[s]) for s in scaled}
+        if total_time_s is None:  # no swing run to match: cruise the other segments at the lift speed
+            for s in scaled:
+                self.profiles[s] = Trapezoid(lengths[s], c.lift_speed_m_s, c.accel_m_s2)
+        else:
+            remaining = total_time_s - lift.duration_s - drop.duration_s
+            if remaining <= 0:
+                raise PtpError(f"swing task time {total_time_s:.2f} s leaves no time for the PTP transport")
+            total_len = sum(lengths.values())
+            for s in scaled:  # same accel fraction, time shared in proportion to length
+                self.profiles[s] = trapezoid_for_duration(lengths[s], remaining * lengths[s] / total_len, p.accel_fraction)
+        self.segment: Segment | None = None
+        super().__init__(cfg)
+        self._check_speed_limits(cfg)
+
+    def _check_speed_limits(self, cfg: CellConfig) -> None:
+        for s, prof in self.profiles.items():
+            (ax, ay), (bx, by) = self.waypoints[s]
+            d = math.hypot(bx - ax, by - ay) or 1.0
+            peak = prof.at(prof.duration_s / 2)[1]
+            for k, name in enumerate(("top", "left", "right")):
+                for x, y in ((ax, ay), (bx, by)):
+                    w = abs(self.geo.reel_speed(k, x, y, (bx - ax) / d * peak, (by - ay) / d * peak))
+                    limit = getattr(cfg.motors, name).speed_max_rad_s
+                    if w > limit:
+                        raise PtpError(f"PTP {s.name.lower()} needs {w:.0f} rad/s on the {name} motor "
+                                       f"(limit {limit:.0f} rad/s): the swing task time is too short")
+
+    def task_monitors(self) -> list[Monitor]:
+        mons = [Monitor(1, "system operational", lambda e: e.t, frozenset({S.STARTUP}), above=self.c.startup_s,
+                        when=lambda e: not any(e.brake) and e.frame >= 0)]
+        for state, event in self.MOVES.items():
+            end = self.waypoints[state][1]
+            mons.append(Monitor(event, f"{state.name.lower()} reached {end[0]:+.3f}, {end[1]:.3f}",
+                                lambda e, end=end: math.hypot(e.x - end[0], e.y - end[1]), frozenset({state}),
+                                below=ARRIVE_TOLERANCE_M, when=lambda e: self.segment.done(e.t)))
+        return mons
+
+    def on_enter(self, state: S, img) -> None:
+        if state in self.profiles:
+            self.segment = Segment.timed(self.waypoints[state][0], self.waypoints[state][1], img.t_s,
+                                         self.profiles[state])
+
+    def control(self, state: S, img) -> OutputImage:
+        e, c = self.est, self.c
+        if state == S.STARTUP:
+            return OutputImage(velocity(0.0), velocity(0.0), current(c.tension_current_A))
+        if state == S.DONE:  # cycle over: the brakes take the load
+            return OutputImage(brake_then_off(img.top, velocity(0.0)), brake_then_off(img.left, velocity(0.0)),
+                               brake_then_off(img.right, velocity(0.0)))
+        vx, vy = self.segment.velocity(img.t_s, e.x, e.y, self.p.position_gain_1_s)
+        return cartesian(self.geo, e.x, e.y, vx, vy, c.tension_current_A, other_always_powered=True)
+
+

@@ -16,12 +16,15 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+import weakref
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 from pymodbus.constants import ExcCodes
 from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
+from pymodbus.transport import ModbusProtocol
 
 from plc.config import CellConfig
 from plc.line.packml import Command, State
@@ -55,6 +58,7 @@ _FC_INPUT = 4
 PENDING_MAX = 16
 _START_TIMEOUT_S = 5.0
 _STOP_TIMEOUT_S = 5.0
+_SETTLE_ITERATIONS = 5  # loop iterations for asyncio's accept and close callbacks to run
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +109,9 @@ class LineServer:
     def start(self) -> None:
         if self._thread is not None:
             raise LineServerError("already started")
+        self._ready.clear()
+        self._start_error = None
+        self._address = None
         # The line PLC gets a full heartbeat_timeout_s from now before the cell calls it stale.
         with self._lock:
             self._hb_changed_at = time.monotonic()
@@ -216,7 +223,7 @@ class LineServer:
             # answers "device failure" with an error traceback. A catch-all device answering
             # 0x0B ("gateway target failed to respond", as Modbus TCP gateways do) is clearer.
             devices.append(SimDevice(id=0, simdata=_tables(hr), action=_wrong_unit))
-        server = ModbusTcpServer(devices, address=(self._host, self._port_req))
+        server = _TrackingTcpServer(devices, address=(self._host, self._port_req))
         await server.serve_forever(background=True)  # raises RuntimeError if it cannot listen
         self._server = server
         sockname = server.transport.sockets[0].getsockname()
@@ -225,10 +232,16 @@ class LineServer:
         try:
             await self._stop_event.wait()
         finally:
+            # Let connections accepted a moment ago reach connection_made first: pymodbus closes
+            # only connections that already have a transport (and asyncio drops a connection
+            # accepted after the listener closed without closing its socket).
+            await _settle()
             await server.shutdown()  # closes the listener and every client connection
-            # Let the transports run their close callbacks so the sockets are really released.
-            for _ in range(3):
-                await asyncio.sleep(0)
+            await _settle()
+            for handler in list(server.handlers):  # a connection_made that still came late
+                if handler.transport is not None and not handler.transport.is_closing():
+                    handler.transport.close()
+            await _settle()  # the transports' close callbacks release the sockets
 
     async def _action(
         self,
@@ -282,6 +295,24 @@ class LineServer:
         with self._lock:
             self._exceptions += 1
         return code
+
+
+class _TrackingTcpServer(ModbusTcpServer):
+    """ModbusTcpServer that remembers its connection handlers, so stop() can close every one."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.handlers: weakref.WeakSet[ModbusProtocol] = weakref.WeakSet()
+
+    def handle_new_connection(self) -> ModbusProtocol:
+        handler = super().handle_new_connection()
+        self.handlers.add(handler)
+        return handler
+
+
+async def _settle() -> None:
+    for _ in range(_SETTLE_ITERATIONS):
+        await asyncio.sleep(0)
 
 
 def _tables(hr: tuple[int, ...]) -> tuple[list[SimData], list[SimData], list[SimData], list[SimData]]:

@@ -1,0 +1,161 @@
+"""Register map codecs (DESIGN §4.4), without a network."""
+
+from __future__ import annotations
+
+import pytest
+
+from plc.config import load_config
+from plc.line.packml import State
+from plc.line.registers import (
+    HR_COUNT,
+    IR_COUNT,
+    CellStatus,
+    HoldingImage,
+    ModbusError,
+    RegisterError,
+    TargetLimits,
+    apply_holding_write,
+    check_input_read,
+    decode_holding,
+    decode_status,
+    encode_holding,
+    encode_status,
+    int16_to_word,
+    m_to_01mm,
+    u32_to_words,
+    word_to_int16,
+    words_to_u32,
+)
+
+
+@pytest.fixture(scope="module")
+def limits() -> TargetLimits:
+    return TargetLimits.from_workspace(load_config().geometry.workspace_x_m)
+
+
+def test_int16_twos_complement() -> None:
+    assert int16_to_word(-1) == 0xFFFF
+    assert int16_to_word(-3000) == 62536
+    assert word_to_int16(62536) == -3000
+    assert word_to_int16(0x7FFF) == 32767 and word_to_int16(0x8000) == -32768
+    for v in (-32768, -1234, 0, 1, 32767):
+        assert word_to_int16(int16_to_word(v)) == v
+    with pytest.raises(ValueError):
+        int16_to_word(32768)
+
+
+def test_uint32_high_word_first() -> None:
+    assert u32_to_words(0x12345678) == (0x1234, 0x5678)
+    assert words_to_u32(0x1234, 0x5678) == 0x12345678
+    assert u32_to_words(70000) == (1, 4464)
+
+
+def test_status_layout_and_scaling() -> None:
+    status = CellStatus(
+        state=State.EXECUTE, command_ack=41, cell_heartbeat=65537, monitor=3, fault=0,
+        cycles_done=70000, last_cycle_energy_J=723.74, box_x_m=-0.3, box_y_m=0.1, command_nak=40,
+    )
+    words = encode_status(status)
+    assert len(words) == IR_COUNT
+    # 70000 = 0x0001_1170, 72374 cJ = 0x0001_1AB6, -3000 = 0xF448 (two's complement)
+    assert words == (6, 41, 1, 3, 0, 1, 4464, 1, 6838, 62536, 1000, 40)
+    back = decode_status(words)
+    assert back.state is State.EXECUTE and back.cycles_done == 70000
+    assert back.last_cycle_energy_J == pytest.approx(723.74)
+    assert back.box_x_m == pytest.approx(-0.3) and back.box_y_m == pytest.approx(0.1)
+    assert back.command_nak == 40
+    # a master that reads only the §4.4 block 0-10 still decodes
+    assert decode_status(words[:11]).command_nak == 0
+
+
+def test_status_round_trip_many() -> None:
+    for k in range(0, 20000, 997):
+        s = CellStatus(
+            state=State.COMPLETE, command_ack=k & 0xFFFF, cell_heartbeat=k & 0xFFFF, monitor=k % 8,
+            fault=k % 21, cycles_done=k * 1000, last_cycle_energy_J=k * 0.01,
+            box_x_m=(k - 10000) * 1e-4, box_y_m=k * 1e-5, command_nak=k & 0xFFFF,
+        )
+        back = decode_status(encode_status(s))
+        assert back.cycles_done == s.cycles_done and back.monitor == s.monitor
+        assert back.last_cycle_energy_J == pytest.approx(s.last_cycle_energy_J, abs=0.005)
+        assert back.box_x_m == pytest.approx(s.box_x_m, abs=0.5e-4)
+        assert back.box_y_m == pytest.approx(s.box_y_m, abs=0.5e-4)
+
+
+def test_status_saturates_instead_of_raising() -> None:
+    words = encode_status(CellStatus(State.EXECUTE, box_x_m=10.0, box_y_m=-10.0,
+                                     last_cycle_energy_J=-5.0, cycles_done=2**32 + 5))
+    assert word_to_int16(words[9]) == 32767 and word_to_int16(words[10]) == -32768
+    assert words[7:9] == (0, 0)
+    assert words_to_u32(words[5], words[6]) == 5  # a counter wraps like a PLC UDINT
+    assert m_to_01mm(0.00005) in (0, 1)
+
+
+@pytest.mark.parametrize("kwargs", [{"state": 5}, {"state": State.IDLE, "monitor": 8},
+                                    {"state": State.IDLE, "fault": 70000}])
+def test_status_rejects_unencodable(kwargs: dict) -> None:
+    with pytest.raises(ValueError):
+        CellStatus(**kwargs)
+
+
+def test_holding_codec() -> None:
+    img = HoldingImage(command=2, command_seq=9, line_heartbeat=3, controller=1, target_x_01mm=-1234)
+    words = encode_holding(img)
+    assert words == (2, 9, 3, 1, 64302)
+    assert decode_holding(words) == img
+    assert decode_holding(words).target_x_m == pytest.approx(-0.1234)
+
+
+def test_target_limits_follow_workspace(limits: TargetLimits) -> None:
+    # workspace_x_m = [-0.60, 0.60]: strictly inside, like the config's task.target_x check
+    assert (limits.lo_01mm, limits.hi_01mm) == (-6000, 6000)
+    assert limits.contains(5999) and limits.contains(-5999) and not limits.contains(6000)
+
+
+INITIAL = (0, 0, 0, 0, 2000)
+
+
+def test_valid_writes(limits: TargetLimits) -> None:
+    assert apply_holding_write(INITIAL, 0, [2, 1], limits) == (2, 1, 0, 0, 2000)
+    assert apply_holding_write(INITIAL, 2, [77], limits) == (0, 0, 77, 0, 2000)
+    assert apply_holding_write(INITIAL, 3, [1, int16_to_word(-5999)], limits)[3:] == (1, 59537)
+    assert apply_holding_write(INITIAL, 0, [9, 0, 5, 1, 100], limits) == (9, 0, 5, 1, 100)
+
+
+@pytest.mark.parametrize(
+    ("address", "values"),
+    [
+        (4, [6000]),  # workspace edge
+        (4, [int16_to_word(-6000)]),
+        (4, [30000]),
+        (3, [2]),  # controller only 0/1
+        (0, [7]),  # not a PackML command
+        (0, [0]),
+        (1, [1]),  # submitting the power-on command 0
+        (0, [2, 1, 0, 0, 9000]),  # one bad value refuses the whole request
+        (0, [70000]),
+    ],
+)
+def test_illegal_values_exception_3(limits: TargetLimits, address: int, values: list[int]) -> None:
+    current = INITIAL
+    with pytest.raises(RegisterError) as err:
+        apply_holding_write(current, address, values, limits)
+    assert err.value.code is ModbusError.ILLEGAL_VALUE
+    assert current == INITIAL
+
+
+@pytest.mark.parametrize(("address", "values"), [(5, [0]), (4, [0, 0]), (3, [0, 0, 0]), (100, [1])])
+def test_unmapped_writes_exception_2(limits: TargetLimits, address: int, values: list[int]) -> None:
+    with pytest.raises(RegisterError) as err:
+        apply_holding_write(INITIAL, address, values, limits)
+    assert err.value.code is ModbusError.ILLEGAL_ADDRESS
+
+
+def test_input_read_bounds() -> None:
+    check_input_read(0, IR_COUNT)
+    check_input_read(0, 11)
+    for address, count in ((0, IR_COUNT + 1), (IR_COUNT, 1), (11, 2)):
+        with pytest.raises(RegisterError) as err:
+            check_input_read(address, count)
+        assert err.value.code is ModbusError.ILLEGAL_ADDRESS
+    assert HR_COUNT == 5

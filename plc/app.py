@@ -274,19 +274,43 @@ def reference_swing_time(cfg: CellConfig) -> float:
     return ref.summary["task_time_s"]
 
 
-def compare_command(cfg: CellConfig, args) -> int:
+def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
+                 sweep_masses: tuple[float, ...] = ()) -> dict:
+    """Swing then PTP (scaled to the swing's task time) on one config; optional payload sweep."""
+    from .config import load_config_from_tree
     from .report import write_comparison
 
-    out = args.out or Path("runs") / "compare"
     out.mkdir(parents=True, exist_ok=True)
-    swing = run_cycle(cfg, "swing", "fmu", out / "swing", progress=not args.quiet)
-    ptp = run_cycle(cfg, "ptp", "fmu", out / "ptp", progress=not args.quiet,
-                    ptp_total_s=swing.summary["task_time_s"])
-    comparison = write_comparison(out, cfg, swing.summary, ptp.summary)
-    print(f"swing {comparison['swing_total_J']:.1f} J vs PTP {comparison['ptp_total_J']:.1f} J: "
-          f"saving {comparison['savings_percent']:.1f} %  (paper: 723.74 J vs 1054.08 J, 31 %)")
+    swing = run_cycle(cfg, "swing", "fmu", out / "swing", progress=progress)
+    ptp = run_cycle(cfg, "ptp", "fmu", out / "ptp", progress=progress, ptp_total_s=swing.summary["task_time_s"])
+    sweep = []
+    for mass in sweep_masses:
+        c = load_config_from_tree(cfg, {"payload": {"mass": mass}})
+        s = run_cycle(c, "swing", "fmu")
+        p = run_cycle(c, "ptp", "fmu", ptp_total_s=s.summary["task_time_s"]) if s.summary["completed"] else None
+        es, ep = s.summary["energy_J"]["total"], (p.summary["energy_J"]["total"] if p else float("nan"))
+        sweep.append({"mass": mass, "swing_J": es, "ptp_J": ep, "savings_percent": round(100 * (ep - es) / ep, 2),
+                      "completed": bool(s.summary["completed"] and p and p.summary["completed"]),
+                      "swing_task_time_s": s.summary["task_time_s"],
+                      "swing_placement_error_mm": s.summary["placement_error_mm"],
+                      "ptp_placement_error_mm": p.summary["placement_error_mm"] if p else None})
+        if progress:
+            print(f"  sweep {mass:g} kg: swing {es:.1f} J, PTP {ep:.1f} J, saving {sweep[-1]['savings_percent']:.1f} %",
+                  file=sys.stderr)
+    return write_comparison(out, cfg, swing.summary, ptp.summary, sweep)
+
+
+def compare_command(cfg: CellConfig, args) -> int:
+    out = args.out or Path("runs") / "compare"
+    masses = tuple(float(m) for m in args.sweep_masses.split(",") if m.strip()) if args.sweep_masses else ()
+    c = compare_runs(cfg, out, progress=not args.quiet, sweep_masses=masses)
+    print(f"swing {c['swing_total_J']:.1f} J vs PTP {c['ptp_total_J']:.1f} J: saving {c['savings_percent']:.1f} % "
+          f"(paper: 723.74 J vs 1054.08 J, 31 %)")
+    for row in c["mass_sweep"]:
+        print(f"  {row['mass']:5.1f} kg: swing {row['swing_J']:7.1f} J  PTP {row['ptp_J']:7.1f} J  "
+              f"saving {row['savings_percent']:5.1f} %")
     print(f"report: {out / 'report.md'}")
-    ok = swing.summary["completed"] and ptp.summary["completed"]
+    ok = c["swing"]["completed"] and c["ptp"]["completed"]
     return EXIT_OK if ok else EXIT_FAILED
 
 

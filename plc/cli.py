@@ -36,6 +36,8 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare", help="run swing and PTP on the same config; write the comparison")
     c.add_argument("--out", type=Path, help="output directory (default runs/compare)")
     c.add_argument("--quiet", action="store_true")
+    c.add_argument("--sweep-masses", default="10,14,20,30", metavar="KG,KG,...",
+                   help="payload masses for the saving sweep in the report ('' for none)")
     _add_config_args(c)
 
     s = sub.add_parser("serve", help="run the cell continuously, commanded over Modbus TCP")

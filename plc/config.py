@@ -390,6 +390,11 @@ def load_config(
     return validate(tree)
 
 
+def load_config_from_tree(cfg: CellConfig, overlay: dict) -> CellConfig:
+    """A validated copy of `cfg` with `overlay` merged in (e.g. a sweep's payload mass)."""
+    return validate(_merge(cfg.model_dump(mode="python"), overlay))
+
+
 def validate(tree: dict) -> CellConfig:
     try:
         return CellConfig.model_validate(tree)

@@ -133,7 +133,9 @@ class ScanRuntime:
             if now > deadline:
                 self.stats.overruns += 1
                 self.stats.consecutive_overruns += 1
-                if self.stats.consecutive_overruns >= self.watchdog_overruns:
+                # CODESYS semantics: N consecutive overruns, or one scan longer than N periods
+                if (self.stats.consecutive_overruns >= self.watchdog_overruns
+                        or now - deadline >= (self.watchdog_overruns - 1) * period_ns):
                     self.program.request_fault(FaultCode.WATCHDOG)
                 # resynchronise: skip the missed deadlines rather than bursting to catch up
                 missed = (now - deadline) // period_ns

@@ -1,0 +1,106 @@
+"""The scan runtime and its IEC building blocks."""
+
+from __future__ import annotations
+
+import pytest
+
+from plc.app import run_cycle
+from plc.config import load_config
+from plc.iec import F_TRIG, R_TRIG, TON
+from plc.inject import InjectError, parse_injection
+from plc.profiles import Trapezoid, trapezoid_for_duration
+
+
+def test_r_trig_and_f_trig_fire_once_per_edge():
+    r, f = R_TRIG(), F_TRIG()
+    seq = [False, True, True, False, True, False, False]
+    assert [r(x) for x in seq] == [False, True, False, False, True, False, False]
+    assert [f(x) for x in seq] == [False, False, False, True, False, True, False]
+
+
+def test_ton_delays_the_rising_edge_and_resets_on_false():
+    ton = TON(0.010)
+    assert not ton(True, 0.000)
+    assert not ton(True, 0.009) and ton.ET == pytest.approx(0.009)
+    assert ton(True, 0.010) and ton.ET == pytest.approx(0.010)
+    assert ton(True, 0.050) and ton.ET == pytest.approx(0.010)  # ET stops at PT
+    assert not ton(False, 0.051) and ton.ET == 0.0
+    assert not ton(True, 0.052)  # starts again from zero
+
+
+def test_trapezoid_reaches_its_distance_with_bounded_speed():
+    p = Trapezoid(0.4, 0.1, 0.25)
+    assert p.at(p.duration_s)[0] == pytest.approx(0.4) and p.at(p.duration_s)[1] == pytest.approx(0.0, abs=1e-12)
+    assert max(p.at(i * 0.01)[1] for i in range(500)) == pytest.approx(0.1)
+    tri = Trapezoid(0.01, 0.1, 0.25)  # too short for the cruise speed
+    assert tri.at(tri.duration_s)[0] == pytest.approx(0.01)
+    assert max(tri.at(i * 0.001)[1] for i in range(400)) < 0.1
+    q = trapezoid_for_duration(0.6, 3.0, 0.25)
+    assert q.duration_s == pytest.approx(3.0) and q.at(3.0)[0] == pytest.approx(0.6)
+
+
+def test_master_time_is_k_times_period_never_accumulated():
+    r = run_cycle(load_config(), "swing", "fmu")
+    t = r.trace.column("t")
+    period = r.summary["scan_period_s"]
+    assert all(t[k] == k * period for k in range(0, len(t), 997))
+
+
+def test_paced_mode_keeps_deadlines_and_counts_lateness():
+    """Paced at 20× real time on the FMU target: lateness is measured; no assertion on the VM's tail."""
+    from fmu.target import FmuTarget
+    from plc.energy import EnergyMeter
+    from plc.runtime import ScanRuntime
+    from plc.swing import SwingProgram
+    from plc.trace import TraceWriter
+
+    cfg = load_config()
+    target = FmuTarget(cfg)
+    target.start()
+    try:
+        program = SwingProgram(cfg)
+        rt = ScanRuntime(target, program, EnergyMeter(cfg), TraceWriter(None, (), 1.0), cfg.scan.period_s, pace=20.0,
+                         watchdog_overruns=1000)
+        stats = rt.run(lambda p: False, max_time_s=1.0)
+    finally:
+        target.close()
+    assert stats.scans == 1000
+    assert len(stats.lateness_ns) + stats.overruns == 1000
+    # 1 s of cell time at 20×: 50 ms of wall time at least (absolute deadlines), not much more
+    assert 0.049 <= stats.wall_time_s < 1.0
+
+
+def test_blocked_scan_trips_the_watchdog_and_reaches_the_safe_state():
+    from fmu.target import FmuTarget
+    from plc.energy import EnergyMeter
+    from plc.inject import Injector
+    from plc.runtime import ScanRuntime
+    from plc.swing import SwingProgram
+    from plc.trace import TraceWriter
+
+    cfg = load_config()
+    target = FmuTarget(cfg)
+    target.start()
+    try:
+        program = SwingProgram(cfg)
+        inj = Injector(target, [parse_injection("blocked_scan@1.0+0.05")])
+        rt = ScanRuntime(target, program, EnergyMeter(cfg), TraceWriter(None, (), 1.0), cfg.scan.period_s, pace=1.0,
+                         watchdog_overruns=cfg.scan.watchdog_overruns, hooks=[inj])
+        rt.run(lambda p: p.fault is not None, max_time_s=1.5)
+    finally:
+        target.close()
+    assert program.fault is not None and program.fault.kind == "watchdog"
+    assert 1.0 <= program.fault.t_s < 1.1
+    assert rt.stats.overruns >= cfg.scan.watchdog_overruns
+
+
+@pytest.mark.parametrize("text", ["camera_dropout", "drive_fault@3", "nonsense:top@1", "drive_fault:middle@2",
+                                  "blocked_scan@1", "camera_dropout@x"])
+def test_bad_injection_specs_are_refused_with_a_reason(text):
+    with pytest.raises(InjectError, match="--inject"):
+        parse_injection(text)
+
+
+def test_injection_spec_parses():
+    inj = parse_injection("cable_slack:right@3.0+0.5")
+    assert (inj.kind, inj.where, inj.t_s, inj.duration_s) == ("cable_slack", "right", 3.0, 0.5)

@@ -1,0 +1,137 @@
+"""Issue 3: the swing method co-simulated against the plant FMU."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from fmu.target import FmuTarget
+from plc.app import run_cycle
+from plc.config import load_config
+from plc.fsm import TaskState
+
+REQUIRED_SUMMARY = ("controller", "target", "completed", "sim_time_s", "wall_time_s", "scans", "scan_period_s",
+                    "target_position", "final_position", "placement_error_mm", "monitors", "energy_J", "scan",
+                    "peak_tension_N", "fault", "io")
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("swing")
+    return run_cycle(load_config(), "swing", "fmu", out)
+
+
+def _truth_final(result, name):
+    return result.trace.column(name)[-1]
+
+
+def test_default_scenario_places_the_box_by_contact(default_run):
+    s = default_run.summary
+    assert s["completed"] and s["fault"] is None
+    assert [m["id"] for m in s["monitors"]] == [1, 2, 3, 4, 5, 6, 7]
+    assert all(a["t"] < b["t"] for a, b in zip(s["monitors"], s["monitors"][1:]))
+    assert s["placement_error_mm"] < 2.0
+    assert 10.0 <= s["task_time_s"] <= 16.0
+    # precision from contact: touching the neighbour and the ground at the end (ground truth)
+    assert _truth_final(default_run, "truth.contact_box") == 1
+    assert _truth_final(default_run, "truth.contact_ground") == 1
+
+
+def test_swing_reaches_an_apex_beyond_the_neighbour(default_run):
+    s = default_run.summary
+    t3 = next(m["t"] for m in s["monitors"] if m["id"] == 3)
+    x = default_run.trace.column("truth.x")
+    i = int(round(t3 / s["scan_period_s"]))
+    assert x[i] > 0.2  # the pendulum carried the box over the neighbour box to its right side
+    y = default_run.trace.column("truth.y")
+    t2 = next(m["t"] for m in s["monitors"] if m["id"] == 2)
+    swing = y[int(round(t2 / s["scan_period_s"])):i]
+    assert min(swing) - 0.1 > 0.2  # the box bottom clears the neighbour's top during the swing
+
+
+def test_brakes_replace_standstill_torque_during_the_swing(default_run):
+    """Between monitors 2 and 3 the top brake holds and the top drive draws (almost) nothing."""
+    s = default_run.summary
+    assert s["energy_J"]["motors"]["top"]["phases"]["2-3"] < 2.0
+    assert s["energy_J"]["motors"]["left"]["phases"]["2-3"] < 1.0
+
+
+def test_energy_meter_agrees_with_the_plant(default_run):
+    e = default_run.summary["energy_J"]
+    for m in ("top", "left", "right"):
+        assert e["motors"][m]["total"] == pytest.approx(e["truth"][m], rel=0.02, abs=0.05)
+    assert e["total"] == pytest.approx(e["motors_total"] + e["brakes_total"])
+    phases = e["motors"]["top"]["phases"]
+    assert sum(phases.values()) == pytest.approx(e["motors"]["top"]["total"], rel=0.01)
+
+
+@pytest.mark.parametrize("mass,x0", [(10.0, -0.30), (30.0, -0.30), (14.0, -0.35), (14.0, -0.25),
+                                     (20.0, -0.28), (30.0, -0.35), (10.0, -0.25)])
+def test_completes_across_payloads_and_start_positions_without_retuning(mass, x0):
+    cfg = load_config(overrides=[f"payload.mass={mass}", f"payload.x0={x0}"])
+    s = run_cycle(cfg, "swing", "fmu").summary
+    assert s["completed"], s["fault"]
+    assert [m["id"] for m in s["monitors"]] == [1, 2, 3, 4, 5, 6, 7]
+    assert s["placement_error_mm"] < 2.0
+    assert 10.0 <= s["task_time_s"] <= 16.0
+
+
+def test_same_config_gives_the_same_trace_bit_for_bit(tmp_path, default_run):
+    cfg = load_config()
+    a = run_cycle(cfg, "swing", "fmu", tmp_path / "a")
+    b = run_cycle(cfg, "swing", "fmu", tmp_path / "b")
+    assert (tmp_path / "a" / "trace.csv").read_bytes() == (tmp_path / "b" / "trace.csv").read_bytes()
+    assert a.summary["energy_J"] == b.summary["energy_J"]
+
+
+def test_controller_never_sees_ground_truth(monkeypatch):
+    """Scrambling the plant's truth outputs changes nothing the controller does."""
+    cfg = load_config()
+    ref = run_cycle(cfg, "swing", "fmu")
+    monkeypatch.setattr(FmuTarget, "truth_row", lambda self: tuple([1e9] * len(self.truth_names())))
+    monkeypatch.setattr(FmuTarget, "truth", lambda self: {k: 0.0 for k in ref.trace.columns if k.startswith("truth.")})
+    scrambled = run_cycle(cfg, "swing", "fmu")
+    out_cols = [i for i, c in enumerate(ref.trace.columns) if c.endswith((".mode", ".current_set", ".speed_set",
+                                                                           ".brake_coil"))]
+    assert len(ref.trace.rows) == len(scrambled.trace.rows)
+    for r1, r2 in zip(ref.trace.rows, scrambled.trace.rows, strict=True):
+        assert [r1[i] for i in out_cols] == [r2[i] for i in out_cols]
+
+
+def test_run_directory_holds_summary_trace_report_and_plots(default_run):
+    out = default_run.out_dir
+    summary = json.loads((out / "summary.json").read_text())
+    for key in REQUIRED_SUMMARY:
+        assert key in summary, key
+    for key in ("motors", "brakes", "motors_total", "brakes_total", "total"):
+        assert key in summary["energy_J"]
+    assert summary["energy_J"]["motors"]["top"]["phases"].keys() >= {"1-2", "2-3", "3-4", "4-5", "5-6", "6-7"}
+    header = (out / "trace.csv").read_text().splitlines()[0].split(",")
+    for col in ("t", "state", "top.angle", "top.current", "top.voltage", "camera.x", "camera.frame", "top.mode",
+                "right.brake_coil", "truth.x", "truth.tension_top", "truth.energy_left"):
+        assert col in header
+    rows = (out / "trace.csv").read_text().splitlines()
+    assert len(rows) - 1 == summary["scans"]
+    for png in ("trajectory.png", "energy.png", "brakes.png"):
+        data = (out / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    report = (out / "report.md").read_text()
+    assert "Consumed energy per phase" in report and "trajectory.png" in report
+
+
+def test_final_position_comes_from_the_plant(default_run):
+    s = default_run.summary
+    fx, fy = s["final_position"]["x"], s["final_position"]["y"]
+    err = math.hypot(fx - s["target_position"]["x"], fy - s["target_position"]["y"]) * 1000
+    assert err == pytest.approx(s["placement_error_mm"], abs=1e-3)
+    assert fx == pytest.approx(_truth_final(default_run, "truth.x"), abs=1e-6)
+
+
+def test_program_ends_in_done_with_every_brake_holding(default_run):
+    p = default_run.program
+    assert p.state == TaskState.DONE and all(p.est.brake)
+    last = default_run.trace.rows[-1]
+    cols = default_run.trace.columns
+    assert all(last[cols.index(f"{m}.mode")] == 0 for m in ("top", "left", "right"))

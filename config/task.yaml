@@ -12,7 +12,7 @@ task:
 
 scan:
   period_s: 0.001     # [s] PLC task cycle
-  watchdog_overruns: 5        # consecutive overruns that trip the watchdog (paced mode), as CODESYS's sensitivity
+  watchdog_overruns: 20       # sensitivity (CODESYS): this many consecutive overruns, or one scan this many periods long; a VM's tail reaches 10-20 ms
   trace_flush_s: 1.0          # [s] trace.csv is flushed at least this often
 
 controller:
@@ -47,5 +47,6 @@ limits:                       # fault monitors (issue: faults and safety)
   camera_stale_s: 0.050       # [s] no new camera frame for this long
   drive_stale_s: 0.020        # [s] drive telemetry older than this
   tension_max_N: 600.0        # [N] estimated cable tension limit
-  slack_m: 0.015              # [m] encoder cable length exceeds camera distance by this where tension is needed
+  slack_m: 0.030              # [m] |encoder cable length − camera distance| where tension is needed (the drop's bounces reach 22 mm)
+  slack_hold_s: 0.050         # [s] ... for this long
   state_timeout_factor: 3.0   # a state lasting longer than this × its expected duration is a fault

@@ -36,7 +36,7 @@ TRUTH_REAL = tuple(v.name for v in VARIABLES if v.causality == "output" and v.na
 TRUTH_BOOL = ("truth.contact_ground", "truth.contact_box")
 _OUT_REAL = _OUT_REAL_MEAS + TRUTH_REAL
 _OUT_INT = ("camera.frame",)
-_OUT_BOOL = (*(f"{m}.brake_engaged" for m in MOTORS), *TRUTH_BOOL)
+_OUT_BOOL = (*(f"{m}.brake_engaged" for m in MOTORS), *TRUTH_BOOL, *(f"{m}.drive_fault" for m in MOTORS))
 
 
 def _vrs(names: tuple[str, ...]):
@@ -161,9 +161,9 @@ class FmuTarget(Target):
         return InputImage(
             t,
             # power as the drive reports what it draws: bus voltage × bus current
-            MotorFeedback(r[0], r[1], r[2], r[3], r[4] * r[5], bool(b[0])),
-            MotorFeedback(r[6], r[7], r[8], r[9], r[10] * r[11], bool(b[1])),
-            MotorFeedback(r[12], r[13], r[14], r[15], r[16] * r[17], bool(b[2])),
+            MotorFeedback(r[0], r[1], r[2], r[3], r[4] * r[5], bool(b[0]), 0.0, bool(b[5])),
+            MotorFeedback(r[6], r[7], r[8], r[9], r[10] * r[11], bool(b[1]), 0.0, bool(b[6])),
+            MotorFeedback(r[12], r[13], r[14], r[15], r[16] * r[17], bool(b[2]), 0.0, bool(b[7])),
             r[18], r[19], frame, t - self._cam_t,
         )
 

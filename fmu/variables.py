@@ -80,6 +80,8 @@ def _table() -> tuple[Var, ...]:
             Var(f"{m}.voltage", "Real", "output", f"s.mot[{k}].voltage", "terminal voltage as the drive reports", "V"),
             Var(f"{m}.brake_engaged", "Boolean", "output", f"s.mot[{k}].brake_engaged",
                 "brake holding (after its delays)"),
+            Var(f"{m}.drive_fault", "Boolean", "output", f"s.mot[{k}].drive_fault",
+                "the drive reports a fault (tripped: no torque)"),
             Var(f"{m}.bus_voltage", "Real", "output", f"s.mot[{k}].bus_voltage", "drive DC input voltage", "V"),
             Var(f"{m}.bus_current", "Real", "output", f"s.mot[{k}].bus_current",
                 "drive DC input current: bus V*I = motor V*I + drive losses", "A"),

@@ -168,6 +168,7 @@ class Limits(_Frozen):
     drive_stale_s: Pos
     tension_max_N: Pos
     slack_m: Pos
+    slack_hold_s: NonNeg
     state_timeout_factor: Annotated[float, Field(gt=1)]
 
 

@@ -77,6 +77,7 @@ class Program:
         self.last_monitor = 0
         self.out: OutputImage = SAFE_OUTPUT
         self._pending_fault: FaultCode | None = None
+        self.expected_s = 2.0  # how long the present state should take; set on entry by the method
 
     # -- to be provided by the method --------------------------------------------------------------
     def task_monitors(self) -> list[Monitor]:
@@ -105,7 +106,21 @@ class Program:
                     when=lambda e: e.y > ws_y[1], fault=True),
             Monitor(FaultCode.TASK_TIMEOUT, "cycle takes too long", lambda e: e.t, ALL_STATES,
                     above=self.cfg.task.timeout_s, fault=True),
+            Monitor(FaultCode.STATE_TIMEOUT, "state outlasts its expected duration",
+                    lambda e: self.fsm.time_in_state(e.t), ALL_STATES, above=0.0, fault=True,
+                    bound_fn=lambda e: lim.state_timeout_factor * self.expected_s + 0.5),
+            # |encoder length − camera distance| on the cables the state needs taut: > 0 slack, < 0 the
+            # cable is longer than the drum says (slipped); held briefly to pass the drop's bounces
+            Monitor(FaultCode.CABLE_SLACK, "cable slack or slipped where tension is needed",
+                    lambda e: max((abs(e.slack_m(k)) for k in self.taut_cables()), default=0.0), ALL_STATES,
+                    above=lim.slack_m, hold_s=lim.slack_hold_s, fault=True),
+            Monitor(FaultCode.TENSION_LIMIT, "cable tension estimate above the limit", lambda e: max(e.tension_N),
+                    ALL_STATES, above=lim.tension_max_N, fault=True),
         ]
+
+    def taut_cables(self) -> tuple[int, ...]:
+        """The cables the present state relies on being taut (checked for slack); none by default."""
+        return ()
 
     @property
     def state(self) -> TaskState:
@@ -151,6 +166,7 @@ class Program:
                     self.firings.append(f)
                     self.last_monitor = f.event
                     break
+            self.expected_s = 2.0
             self.on_enter(self.fsm.state, img)
         self.out = self.control(self.fsm.state, img)
         return self.out

@@ -16,6 +16,7 @@ from .config import CellConfig
 from .controllers import Segment, cartesian
 from .fsm import TaskState as S
 from .image import OutputImage
+from .kinematics import TOP
 from .monitors import Monitor
 from .profiles import Trapezoid, trapezoid_for_duration
 from .program import Program, brake_then_off, current, velocity
@@ -96,6 +97,13 @@ class PtpProgram(Program):
         if state in self.profiles:
             self.segment = Segment.timed(self.waypoints[state][0], self.waypoints[state][1], img.t_s,
                                          self.profiles[state])
+            self.expected_s = self.segment.duration_s
+
+    def taut_cables(self) -> tuple[int, ...]:
+        e = self.est
+        if self.fsm.state in self.profiles and e.y > self.cfg.box.height_m / 2 + 0.02:
+            return (TOP, self.geo.side_in_half_plane(e.x))
+        return ()
 
     def control(self, state: S, img) -> OutputImage:
         e, c = self.est, self.c

@@ -14,6 +14,7 @@ from .image import InputImage
 from .kinematics import Geometry
 
 VELOCITY_WINDOW_FRAMES = 4  # 27 ms at 150 Hz: 1 mm quantisation → ±0.04 m/s
+TENSION_FILTER_S = 0.02  # current ripple and PI transients average out; a real overload lasts longer
 
 
 class Estimator:
@@ -40,6 +41,14 @@ class Estimator:
         self.brake = [True, True, True]
         self.top_current_filt = 0.0
         self.top_current_dev = 0.0
+        # Cable tension from the reel-in current (datasheet constants): kT·I less the rotor's
+        # acceleration torque J·α and the Coulomb friction, through the gear and the load-dependent
+        # gear friction that the same current overcomes; low-pass filtered over TENSION_FILTER_S.
+        self.tension_N = [0.0, 0.0, 0.0]
+        self._tension_model = [(mm.torque_constant_Nm_A, mm.inertia_kgm2, mm.friction_coulomb_Nm,
+                                mm.gear_ratio / mm.drum_radius_m / (1.0 + mm.friction_load_ratio))
+                               for mm in (cfg.motors.top, cfg.motors.left, cfg.motors.right)]
+        self._tension_alpha = min(1.0, self.period_s / TENSION_FILTER_S)
         self.drive_age_s = 0.0
         self.drive_fault = False
         self.io_fault = 0
@@ -65,9 +74,14 @@ class Estimator:
                 self.angle0[k] = m[k].angle_rad
             self.calibrated = True
         c = self.geo.cable_m_per_rad
+        a = self._tension_alpha
         for k in range(3):
             fb = m[k]
             self.length[k] = self.length0[k] - c[k] * (fb.angle_rad - self.angle0[k])
+            kt, inertia, c0, per_nm = self._tension_model[k]
+            accel = (fb.speed_rad_s - self.speed[k]) / self.period_s
+            raw = max(0.0, kt * fb.current_A - inertia * accel - c0) * per_nm
+            self.tension_N[k] += (raw - self.tension_N[k]) * a
             self.speed[k] = fb.speed_rad_s
             self.current[k] = fb.current_A
             self.brake[k] = fb.brake_engaged

@@ -77,6 +77,16 @@ class SwingProgram(Program):
                     when=lambda e: abs(e.vy) < 0.02 and self._moving_for(e.t), hold_s=0.1),
         ]
 
+    def taut_cables(self) -> tuple[int, ...]:
+        """Cables that carry the box in this state (box clear of the ground)."""
+        e, st = self.est, self.fsm.state
+        airborne = e.y > self.half_h + 0.02
+        if st == S.LIFT and airborne:
+            return (TOP, self.geo.side_in_half_plane(e.x))
+        if st in (S.SWING, S.SLIDE) or (st in (S.DROP, S.PLACE) and airborne):
+            return (TOP,)
+        return ()
+
     def _moving_for(self, t: float) -> bool:
         """The top has paid out long enough for its current filter to settle (no start transient)."""
         return self.motion_t0 is not None and t - self.motion_t0 > 3 * self.c.impact_filter_s
@@ -104,12 +114,15 @@ class SwingProgram(Program):
         c = self.c
         if state == S.LIFT:
             self.segment = Segment.between((e.x, e.y), (e.x, self.lift_height), t, c.lift_speed_m_s, c.accel_m_s2)
+            self.expected_s = self.segment.duration_s
         elif state == S.SWING:
             self.swing_x_max, self.swing_right_peak = e.x, 0.0
+            self.expected_s = 1.5  # half a pendulum period (1.03 s) slowed by the near drum
         elif state == S.DROP:
             self.drop_right_braked, self.drop_switch_t = True, t
             self.profile = Trapezoid(-(e.y - self.half_h), c.lift_speed_m_s, c.accel_m_s2)
             self.profile_t0 = t
+            self.expected_s = self.profile.duration_s
         elif state == S.CLEAR:
             top_y = self.geo.pulleys[TOP][1]
             swing_drop = (e.x**2 - self.target_x**2) / (2 * (top_y - e.y))  # the slide arcs downwards
@@ -117,11 +130,14 @@ class SwingProgram(Program):
             self.clear_y = self.half_h + c.clearance_m + max(swing_drop, 0.0)
             self.profile = Trapezoid(max(self.clear_y - e.y, 0.001) * 2.0, c.clear_speed_m_s, c.accel_m_s2)
             self.profile_t0 = t
+            self.expected_s = self.profile.duration_s
         elif state == S.SLIDE:
             self.contact_x_ref = self.target_x
+            self.expected_s = 1.5
         elif state == S.PLACE:
             self.profile = Trapezoid(-(e.y - self.half_h) - 0.02, c.place_speed_m_s, c.accel_m_s2)
             self.profile_t0 = t
+            self.expected_s = self.profile.duration_s
 
     def _left_after_swing(self, t: float):
         """Beyond the paper: once the left cable hangs slack by more than slack_brake_m (encoder

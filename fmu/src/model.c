@@ -57,6 +57,7 @@ const char *model_check_inputs(const Model *m) {
 
 /* The drive: current command from the mode, voltage limit, closed current loop, power. */
 static void drive_step(const MotorParams *mp, const MotorInputs *in, MotorState *ms, double h) {
+    ms->drive_fault = in->fault_drive;
     int mode = in->fault_drive ? 0 : in->mode;
     double w = ms->speed;
     double icmd = 0.0;

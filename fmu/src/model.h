@@ -51,6 +51,7 @@ typedef struct {
     double energy, energy_net, copper;
     double brake_timer;       /* time since the coil command last changed [s] */
     int brake_engaged, coil_seen;
+    int drive_fault;          /* the drive has tripped and says so */
     int prev_mode;
 } MotorState;
 

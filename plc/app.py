@@ -192,8 +192,7 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
         "scan": {"exec_us_p50": round(stats.percentile_us(stats.exec_ns, 50), 2),
                  "exec_us_p99": round(stats.percentile_us(stats.exec_ns, 99), 2),
                  "overruns": stats.overruns,
-                 "lateness_us_p50": round(stats.percentile_us(stats.lateness_ns, 50), 1) if stats.lateness_ns else None,
-                 "lateness_us_p99": round(stats.percentile_us(stats.lateness_ns, 99), 1) if stats.lateness_ns else None},
+                 "lateness_us_p50": _lateness(stats, 50), "lateness_us_p99": _lateness(stats, 99)},
         "peak_tension_N": peak,
         "fault": fault,
         "io": target.io_counters(),
@@ -201,6 +200,10 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
                    "task.target_x": cfg.task.target_x, "task.lift_height": cfg.task.lift_height},
     }
     return summary
+
+
+def _lateness(stats: ScanStats, q: float) -> float | None:
+    return round(stats.percentile_us(stats.lateness_ns, q), 1) if stats.lateness_ns else None
 
 
 def _safe_state_reached(program: Program, trace: TraceWriter, t_fault: float, period: float) -> bool:

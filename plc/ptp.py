@@ -65,7 +65,8 @@ class PtpProgram(Program):
                 raise PtpError(f"swing task time {total_time_s:.2f} s leaves no time for the PTP transport")
             total_len = sum(lengths.values())
             for s in scaled:  # same accel fraction, time shared in proportion to length
-                self.profiles[s] = trapezoid_for_duration(lengths[s], remaining * lengths[s] / total_len, p.accel_fraction)
+                share = remaining * lengths[s] / total_len
+                self.profiles[s] = trapezoid_for_duration(lengths[s], share, p.accel_fraction)
         self.segment: Segment | None = None
         super().__init__(cfg)
         self._check_speed_limits(cfg)

@@ -256,7 +256,8 @@ def _comparison_markdown(c: dict) -> str:
               f"({PAPER_TABLE2['swing']['right']}) | {bs['top']:.2f} ({PAPER_TABLE2['swing']['top']}) | "
               f"{sw['energy_J']['brakes_total']:.2f} ({PAPER_TABLE2['swing']['total']}) |", "",
               "## Totals, net energy, copper loss, peak tensions", "",
-              "| | motors consumed J | motors net J | copper loss J | brakes J | total J | peak tension top/left/right N |",
+              "| | motors consumed J | motors net J | copper loss J | brakes J | total J "
+              "| peak tension top/left/right N |",
               "|---|---|---|---|---|---|---|"]
     for name, s in (("swing", sw), ("PTP", pt)):
         e = s["energy_J"]
@@ -265,13 +266,14 @@ def _comparison_markdown(c: dict) -> str:
         pk = s.get("peak_tension_N") or {}
         lines.append(f"| {name} | {e['motors_total']:.2f} | {net:.2f} | {_fmt(cu)} | {e['brakes_total']:.2f} | "
                      f"{e['total']:.2f} | {' / '.join(f'{pk.get(m, 0):.0f}' for m in MOTORS)} |")
-    lines += ["", f"Placement error: swing {sw['placement_error_mm']:.2f} mm, PTP {pt['placement_error_mm']:.2f} mm.", ""]
+    lines += ["", f"Placement error: swing {sw['placement_error_mm']:.2f} mm, "
+              f"PTP {pt['placement_error_mm']:.2f} mm.", ""]
     if c["mass_sweep"]:
         lines += ["## Payload mass sweep", "", "| mass kg | swing J | PTP J | saving % | both completed |",
                   "|---|---|---|---|---|"]
         for row in c["mass_sweep"]:
-            lines.append(f"| {row['mass']:g} | {row['swing_J']:.1f} | {row['ptp_J']:.1f} | {row['savings_percent']:.1f} |"
-                         f" {row['completed']} |")
+            lines.append(f"| {row['mass']:g} | {row['swing_J']:.1f} | {row['ptp_J']:.1f} | "
+                         f"{row['savings_percent']:.1f} | {row['completed']} |")
         lines.append("")
     lines += ["## Plots", "", "![trajectories](trajectories.png)", "", "![energy](energy.png)", "",
               "![brakes](brakes.png)", ""]

@@ -125,9 +125,10 @@ class ScanRuntime:
     def _run_paced(self, until: Callable[[Program], bool], max_scans: int) -> None:
         period_ns = int(self.period_s / self.pace * 1e9)
         start = time.monotonic_ns()
+        k0 = self.k  # deadlines count from this run's first scan, so run() can be entered again
         next_progress = 0.0
         while self.k < max_scans and not until(self.program) and self.target_error is None:
-            deadline = start + (self.k + 1) * period_ns
+            deadline = start + (self.k - k0 + 1) * period_ns
             self.scan_once()
             now = time.monotonic_ns()
             if now > deadline:

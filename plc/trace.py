@@ -32,7 +32,8 @@ class TraceWriter:
     def record(self, img: InputImage, out: OutputImage, state: int, monitor: int, truth: tuple) -> None:
         row = (img.t_s, state, monitor, *input_row(img)[1:], *output_row(out), *truth)
         self.rows.append(row)
-        if self._fh is not None and len(self.rows) % 100 == 0 and time.monotonic() - self._last_flush >= self.flush_every_s:
+        if (self._fh is not None and len(self.rows) % 100 == 0
+                and time.monotonic() - self._last_flush >= self.flush_every_s):
             self.flush()
 
     def flush(self) -> None:

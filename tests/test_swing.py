@@ -31,7 +31,7 @@ def test_default_scenario_places_the_box_by_contact(default_run):
     s = default_run.summary
     assert s["completed"] and s["fault"] is None
     assert [m["id"] for m in s["monitors"]] == [1, 2, 3, 4, 5, 6, 7]
-    assert all(a["t"] < b["t"] for a, b in zip(s["monitors"], s["monitors"][1:]))
+    assert all(a["t"] < b["t"] for a, b in zip(s["monitors"], s["monitors"][1:], strict=False))
     assert s["placement_error_mm"] < 2.0
     assert 10.0 <= s["task_time_s"] <= 16.0
     # precision from contact: touching the neighbour and the ground at the end (ground truth)

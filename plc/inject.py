@@ -11,6 +11,8 @@ from .target import Target
 
 PLANT_KINDS = ("camera_dropout", "drive_fault", "cable_slack")  # in the plant (FMU inputs)
 IO_KINDS = ("stale_can", "ads_disconnect")  # in the I/O of the virtual or real cell
+# the names the cell targets use for the I/O faults (hw/virtual_cell.py)
+_TARGET_KIND = {"stale_can": "vesc_status_loss", "ads_disconnect": "ads_loss"}
 RUNTIME_KINDS = ("blocked_scan",)  # the scan itself stops for DURATION (wall clock)
 KINDS = PLANT_KINDS + IO_KINDS + RUNTIME_KINDS
 _SPEC = re.compile(r"^(?P<kind>[a-z_]+)(?::(?P<where>[a-z_]+))?@(?P<t>\d+(?:\.\d*)?)(?:\+(?P<d>\d+(?:\.\d*)?))?$")
@@ -39,8 +41,10 @@ def parse_injection(text: str) -> Injection:
     kind, where = m["kind"], m["where"]
     if kind not in KINDS:
         raise InjectError(f"--inject {text!r}: unknown fault kind {kind!r} (known: {', '.join(KINDS)})")
-    if kind in ("drive_fault", "cable_slack", "stale_can") and where not in MOTORS:
+    if kind in ("drive_fault", "cable_slack") and where not in MOTORS:
         raise InjectError(f"--inject {text!r}: {kind} needs :top, :left or :right")
+    if kind == "stale_can" and where not in ("left", "right"):
+        raise InjectError(f"--inject {text!r}: stale_can needs :left or :right (the VESCs)")
     if kind == "blocked_scan" and m["d"] is None:
         raise InjectError(f"--inject {text!r}: blocked_scan needs +DURATION")
     return Injection(kind, where, float(m["t"]), float(m["d"]) if m["d"] else None)
@@ -60,14 +64,14 @@ class Injector:
             inj = self.pending.pop(0)
             if inj.kind == "blocked_scan":
                 time.sleep(inj.duration_s)  # the scan stops: only the watchdog can notice
-            elif not self.target.inject(inj.kind, inj.where, True):
+            elif not self.target.inject(_TARGET_KIND.get(inj.kind, inj.kind), inj.where, True):
                 raise InjectError(f"target {self.target.name!r} cannot inject {inj.label}")
             else:
                 self.active.append(inj)
             self.applied.append((inj, t_s))
         for inj in list(self.active):
             if inj.duration_s is not None and t_s >= inj.t_s + inj.duration_s - 1e-12:
-                self.target.inject(inj.kind, inj.where, False)
+                self.target.inject(_TARGET_KIND.get(inj.kind, inj.kind), inj.where, False)
                 self.active.remove(inj)
 
     @property

@@ -1,0 +1,80 @@
+"""Co-simulation speed of the default swing run on the FMU target.
+
+Prints: the real-time factor (simulated s per wall s; median of N runs) with and without writing
+the run directory, the program's per-scan execution time p50/p99, and a breakdown of one scan
+(target read / program / energy+trace capture / target write+advance) to show what dominates.
+Run: python benchmarks/bench_cosim.py [N]
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from plc.app import run_cycle
+from plc.config import load_config
+
+
+def breakdown(cfg) -> dict[str, float]:
+    """Median µs per scan of each part of the scan, measured in one instrumented loop."""
+    from fmu.target import FmuTarget
+    from plc.energy import EnergyMeter
+    from plc.swing import SwingProgram
+    from plc.trace import TraceWriter
+
+    target = FmuTarget(cfg)
+    target.start()
+    program, meter = SwingProgram(cfg), EnergyMeter(cfg)
+    trace = TraceWriter(None, target.truth_names(), 1.0)
+    parts: dict[str, list[int]] = {"read": [], "program": [], "energy+trace": [], "write+advance": []}
+    clock = time.perf_counter_ns
+    try:
+        while not program.finished and program.est.t < 20.0:
+            t0 = clock()
+            img = target.read()
+            t1 = clock()
+            out = program.scan(img)
+            t2 = clock()
+            meter.record(img, out, program.last_monitor)
+            trace.record(img, out, int(program.state), program.last_monitor, target.truth_row())
+            t3 = clock()
+            target.write(out)
+            target.advance(cfg.scan.period_s)
+            t4 = clock()
+            for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                parts[key].append(dt)
+    finally:
+        target.close()
+    return {k: statistics.median(v) / 1000 for k, v in parts.items()}
+
+
+def main(n: int = 5) -> None:
+    cfg = load_config()
+    run_cycle(cfg)  # warm-up: FMU build check, imports, page cache
+    rtf, rtf_dir, p50, p99 = [], [], [], []
+    for _ in range(n):
+        s = run_cycle(cfg).summary
+        rtf.append(s["sim_time_s"] / s["wall_time_s"])
+        p50.append(s["scan"]["exec_us_p50"])
+        p99.append(s["scan"]["exec_us_p99"])
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            s2 = run_cycle(cfg, out_dir=Path(tmp) / "run").summary
+            rtf_dir.append(s2["sim_time_s"] / (time.perf_counter() - t0))
+    print(f"default swing run: {s['sim_time_s']:.2f} s simulated, {s['scans']} scans of {cfg.scan.period_s * 1e3:g} ms")
+    print(f"real-time factor, scan loop (trace captured in memory): median {statistics.median(rtf):.1f}x "
+          f"(min {min(rtf):.1f}, max {max(rtf):.1f}, n={n})")
+    print(f"real-time factor incl. writing the run directory (trace.csv, summary, report, plots): "
+          f"median {statistics.median(rtf_dir):.1f}x")
+    print(f"program alone per scan: p50 {statistics.median(p50):.1f} us, p99 {statistics.median(p99):.1f} us")
+    parts = breakdown(cfg)
+    total = sum(parts.values())
+    print("one scan, median us: " + ", ".join(f"{k} {v:.1f} ({100 * v / total:.0f} %)" for k, v in parts.items())
+          + f"; sum {total:.1f} us")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 5)

@@ -1,0 +1,100 @@
+"""Issue 4: the PTP baseline and the swing vs PTP energy comparison."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from plc.app import compare_runs, run_cycle
+from plc.config import load_config
+from plc.ptp import PtpError, PtpProgram
+from plc.report import PAPER_TOTAL
+
+
+@pytest.fixture(scope="module")
+def comparison(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
+    return out, compare_runs(load_config(), out, sweep_masses=(10.0, 14.0, 20.0, 30.0))
+
+
+def test_ptp_places_the_box_by_tracking_alone(comparison):
+    _, c = comparison
+    p = c["ptp"]
+    assert p["completed"] and p["fault"] is None
+    assert [m["id"] for m in p["monitors"]] == [1, 2, 3, 5, 6, 7]  # no contact monitors: 3 → 5
+    assert p["placement_error_mm"] < 2.0
+
+
+def test_ptp_takes_as_long_as_the_swing(comparison):
+    _, c = comparison
+    assert c["ptp"]["task_time_s"] == pytest.approx(c["swing"]["task_time_s"], rel=0.05)
+
+
+def test_lift_and_drop_run_at_the_same_speed_in_both_methods(comparison):
+    _, c = comparison
+    t = {name: {m["id"]: m["t"] for m in c[name]["monitors"]} for name in ("swing", "ptp")}
+    assert t["ptp"][2] - t["ptp"][1] == pytest.approx(t["swing"][2] - t["swing"][1], abs=0.15)
+
+
+def test_ptp_brake_energy_is_coil_power_times_run_time(comparison):
+    _, c = comparison
+    p = c["ptp"]
+    cfg = load_config()
+    for m in ("top", "left", "right"):
+        coil_W = getattr(cfg.motors, m).brake_coil_power_W
+        on_s = p["energy_J"]["brake_on_s"][m]
+        assert on_s == pytest.approx(p["sim_time_s"], rel=0.01)  # energised the whole run
+        assert p["energy_J"]["brakes"][m] == pytest.approx(coil_W * p["sim_time_s"], rel=0.01)
+
+
+def test_swing_top_brake_uses_less_energy_because_it_holds_in_swing_and_slide(comparison):
+    _, c = comparison
+    assert c["swing"]["energy_J"]["brakes"]["top"] < c["ptp"]["energy_J"]["brakes"]["top"]
+
+
+def test_saving_is_computed_from_the_totals_and_reported(comparison):
+    out, c = comparison
+    es, ep = c["swing"]["energy_J"]["total"], c["ptp"]["energy_J"]["total"]
+    assert c["savings_percent"] == pytest.approx(100 * (ep - es) / ep, abs=0.01)
+    assert c["savings_percent"] > 0  # the swing method consumes less than PTP on the same plant
+    saved = json.loads((out / "comparison.json").read_text())
+    assert saved["savings_percent"] == c["savings_percent"]
+    assert saved["swing"]["controller"] == "swing" and saved["ptp"]["controller"] == "ptp"
+    report = (out / "report.md").read_text()
+    assert "Table 1" in report and "Table 2" in report
+    assert f"{PAPER_TOTAL['swing']:.2f}" in report and f"{PAPER_TOTAL['ptp']:.2f}" in report
+    for png in ("trajectories.png", "energy.png", "brakes.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_mass_sweep_reports_a_saving_per_mass(comparison):
+    out, c = comparison
+    rows = {r["mass"]: r for r in c["mass_sweep"]}
+    assert set(rows) == {10.0, 14.0, 20.0, 30.0}
+    for r in rows.values():
+        assert r["completed"], r
+        assert r["savings_percent"] == pytest.approx(100 * (r["ptp_J"] - r["swing_J"]) / r["ptp_J"], abs=0.01)
+    assert rows[30.0]["swing_J"] > rows[10.0]["swing_J"]  # heavier boxes cost more
+    assert "Payload mass sweep" in (out / "report.md").read_text()
+
+
+def test_ptp_refuses_a_time_it_cannot_make_within_the_speed_limits():
+    with pytest.raises(PtpError, match="rad/s|no time"):
+        PtpProgram(load_config(), total_time_s=9.0)
+
+
+def test_set_applies_to_both_methods(tmp_path):
+    cfg = load_config(overrides=["payload.mass=20"])
+    c = compare_runs(cfg, tmp_path)
+    assert c["swing"]["config"]["payload.mass"] == 20.0 == c["ptp"]["config"]["payload.mass"]
+
+
+def test_ptp_standalone_run_scales_to_the_swing_time(tmp_path):
+    from plc.cli import main
+
+    assert main(["run", "--controller", "ptp", "--out", str(tmp_path / "p"), "--quiet"]) == 0
+    s = json.loads((tmp_path / "p" / "summary.json").read_text())
+    ref = run_cycle(load_config(), "swing").summary
+    assert s["controller"] == "ptp" and s["completed"]
+    assert s["task_time_s"] == pytest.approx(ref["task_time_s"], rel=0.05)

@@ -120,6 +120,7 @@ class FmuTarget(Target):
         self._cam_frame = -1
         self._cam_t = 0.0
         self._frames = 0
+        self._last_modes = self._last_coils = None  # the FMU's start values are not assumed
         self._fetch()
 
     def reset_scenario(self) -> None:
@@ -172,11 +173,21 @@ class FmuTarget(Target):
         ir, ii, ib = self._in_real, self._in_int, self._in_bool
         ir[0], ir[1], ir[2], ir[3], ir[4], ir[5] = (t.current_set_A, t.speed_set_rad_s, l.current_set_A,
                                                     l.speed_set_rad_s, rt.current_set_A, rt.speed_set_rad_s)
-        ii[0], ii[1], ii[2] = t.mode, l.mode, rt.mode
-        ib[0], ib[1], ib[2] = t.brake_coil, l.brake_coil, rt.brake_coil
         comp = self._comp
-        if (self._set_real(comp, self._vr_in_real, 6, ir) or self._set_int(comp, self._vr_in_int, 3, ii)
-                or self._set_bool(comp, self._vr_in_bool, 3, ib)):
+        failed = self._set_real(comp, self._vr_in_real, 6, ir)
+        # modes and coils change a few times per cycle: set them only when they do (2 ctypes calls saved)
+        modes = (t.mode, l.mode, rt.mode)
+        if modes != self._last_modes:
+            ii[0], ii[1], ii[2] = modes
+            failed = failed or self._set_int(comp, self._vr_in_int, 3, ii)
+            self._last_modes = modes
+        coils = (t.brake_coil, l.brake_coil, rt.brake_coil)
+        if coils != self._last_coils:
+            ib[0], ib[1], ib[2] = coils
+            failed = failed or self._set_bool(comp, self._vr_in_bool, 3, ib)
+            self._last_coils = coils
+        if failed:
+            self._last_modes = self._last_coils = None
             raise TargetError(f"plant FMU rejected the outputs: {self._last_log}", FaultCode.PLANT)
 
     def advance(self, period_s: float) -> None:

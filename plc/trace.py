@@ -18,7 +18,8 @@ from .image import INPUT_COLUMNS, OUTPUT_COLUMNS, InputImage, OutputImage, input
 class TraceWriter:
     def __init__(self, path: Path | None, truth_names: tuple[str, ...], flush_every_s: float):
         self.columns = ("t", "state", "monitor", *INPUT_COLUMNS[1:], *OUTPUT_COLUMNS, *truth_names)
-        self.rows: list[tuple] = []
+        self._raw: list[tuple] = []
+        self._rows: list[tuple] = []
         self.flush_every_s = flush_every_s  # wall-clock seconds: a killed process loses at most this much
         self._last_flush = time.monotonic()
         self.path = path
@@ -30,18 +31,37 @@ class TraceWriter:
             self._fh.write(",".join(self.columns) + "\n")
 
     def record(self, img: InputImage, out: OutputImage, state: int, monitor: int, truth: tuple) -> None:
-        row = (img.t_s, state, monitor, *input_row(img)[1:], *output_row(out), *truth)
-        self.rows.append(row)
-        if (self._fh is not None and len(self.rows) % 100 == 0
+        # images are immutable: keep references now, flatten when writing (a tuple append per scan)
+        self._raw.append((img, out, state, monitor, truth))
+        if (self._fh is not None and len(self._raw) % 100 == 0
                 and time.monotonic() - self._last_flush >= self.flush_every_s):
             self.flush()
+
+    @staticmethod
+    def _flat(raw: tuple) -> tuple:
+        img, out, state, monitor, truth = raw
+        return (img.t_s, state, monitor, *input_row(img)[1:], *output_row(out), *truth)
+
+    @property
+    def rows(self) -> list[tuple]:
+        """Every recorded row, flattened in column order."""
+        if len(self._rows) < len(self._raw):
+            flat = self._flat
+            self._rows.extend(flat(r) for r in self._raw[len(self._rows):])
+        return self._rows
+
+    @rows.setter
+    def rows(self, rows: list[tuple]) -> None:  # a trace read back from trace.csv
+        self._rows = list(rows)
+        self._raw = [None] * len(self._rows)
 
     def flush(self) -> None:
         if self._fh is None:
             return
+        rows = self.rows
         fmt = self._fmt
-        self._fh.write("".join([fmt % row for row in self.rows[self.rows_written:]]))
-        self.rows_written = len(self.rows)
+        self._fh.write("".join([fmt % row for row in rows[self.rows_written:]]))
+        self.rows_written = len(rows)
         self._last_flush = time.monotonic()
         self._fh.flush()
         os.fsync(self._fh.fileno())

@@ -90,6 +90,15 @@ class Program:
         raise NotImplementedError
 
     # -- common ------------------------------------------------------------------------------------
+    def operational_monitor(self) -> Monitor:
+        """(1): every brake reports released, the camera delivers, the start-up time has passed."""
+        return Monitor(1, "system operational", lambda e: e.t, frozenset({TaskState.STARTUP}),
+                       above=self.cfg.controller.startup_s, when=lambda e: not any(e.brake) and e.frame >= 0)
+
+    def startup_output(self) -> OutputImage:
+        """Before (1): brakes released, top and left holding still, right keeping its cable taut."""
+        return OutputImage(velocity(0.0), velocity(0.0), current(self.cfg.controller.tension_current_A))
+
     def fault_monitors(self) -> list[Monitor]:
         lim = self.cfg.limits
         ws_x, ws_y = self.cfg.geometry.workspace_x_m, self.cfg.geometry.workspace_y_m

@@ -19,7 +19,7 @@ from .image import OutputImage
 from .kinematics import TOP
 from .monitors import Monitor
 from .profiles import Trapezoid, trapezoid_for_duration
-from .program import Program, brake_then_off, current, velocity
+from .program import Program, brake_then_off, velocity
 
 ARRIVE_TOLERANCE_M = 0.003  # a segment ends when its profile has run out and the camera agrees
 
@@ -85,8 +85,7 @@ class PtpProgram(Program):
                                        f"(limit {limit:.0f} rad/s): the swing task time is too short")
 
     def task_monitors(self) -> list[Monitor]:
-        mons = [Monitor(1, "system operational", lambda e: e.t, frozenset({S.STARTUP}), above=self.c.startup_s,
-                        when=lambda e: not any(e.brake) and e.frame >= 0)]
+        mons = [self.operational_monitor()]
         for state, event in self.MOVES.items():
             end = self.waypoints[state][1]
             mons.append(Monitor(event, f"{state.name.lower()} reached {end[0]:+.3f}, {end[1]:.3f}",
@@ -109,7 +108,7 @@ class PtpProgram(Program):
     def control(self, state: S, img) -> OutputImage:
         e, c = self.est, self.c
         if state == S.STARTUP:
-            return OutputImage(velocity(0.0), velocity(0.0), current(c.tension_current_A))
+            return self.startup_output()
         if state == S.DONE:  # cycle over: the brakes take the load
             return OutputImage(brake_then_off(img.top, velocity(0.0)), brake_then_off(img.left, velocity(0.0)),
                                brake_then_off(img.right, velocity(0.0)))

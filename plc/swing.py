@@ -55,9 +55,9 @@ class SwingProgram(Program):
         c = self.c
         half_h = self.half_h
         near_ground = half_h + 0.010  # task knowledge: the ground is at y = 0; impacts only count near it
+        on_ground = half_h + c.ground_margin_m + 0.002  # camera: box bottom within the margin (+2 px)
         return [
-            Monitor(1, "system operational", lambda e: e.t, _states(S.STARTUP), above=c.startup_s,
-                    when=lambda e: not (e.brake[TOP] or e.brake[LEFT] or e.brake[RIGHT]) and e.frame >= 0),
+            self.operational_monitor(),
             Monitor(2, "lift height reached", lambda e: e.y, _states(S.LIFT),
                     above=self.lift_height - 0.003, when=lambda e: self._profile_done(e.t)),
             Monitor(3, "swing apex", lambda e: e.x, _states(S.SWING),
@@ -70,9 +70,11 @@ class SwingProgram(Program):
                     bound_fn=lambda e: self.clear_y, above=0.0),
             Monitor(6, "contact with the neighbour", lambda e: abs(e.vx), _states(S.SLIDE),
                     below=c.contact_speed_m_s, hold_s=c.contact_still_s,
-                    when=lambda e: e.x < self.contact_x_ref + 0.01 and self.fsm.time_in_state(e.t) > 0.1),
+                    when=lambda e: e.x < self.contact_x_ref + 0.01 and self.fsm.time_in_state(e.t) > 0.1
+                    and e.y > on_ground),  # stopped on the ground is not contact with the neighbour
             Monitor(7, "ground contact (top current step)", lambda e: abs(e.top_current_dev), _states(S.PLACE),
-                    above=c.impact_current_A, when=lambda e: e.y < half_h + 0.02 and self._moving_for(e.t)),
+                    above=c.impact_current_A, when=lambda e: e.y < on_ground and self._moving_for(e.t)),
+            # (a current step from a slipped cable higher up is not ground contact)
             Monitor(7, "ground reached (camera)", lambda e: e.y, _states(S.PLACE), below=half_h + c.ground_margin_m,
                     when=lambda e: abs(e.vy) < 0.02 and self._moving_for(e.t), hold_s=0.1),
         ]
@@ -158,8 +160,7 @@ class SwingProgram(Program):
         e, c = self.est, self.c
         t = img.t_s
         if state == S.STARTUP:
-            # brakes released, drives holding still: ready for monitor (1)
-            return OutputImage(velocity(0.0), velocity(0.0), current(c.tension_current_A))
+            return self.startup_output()
         if state == S.LIFT:
             # the paper lifts with a feed-forward Cartesian velocity (gain 0: no position tracking)
             vx, vy = self.segment.velocity(t, e.x, e.y, c.lift_feedback_gain_1_s)

@@ -13,12 +13,13 @@ from pathlib import Path
 
 from .config import CellConfig
 from .energy import EnergyMeter
+from .faults import FaultCode
 from .fsm import TaskState
 from .image import MOTORS
 from .inject import InjectError, Injection, Injector, parse_injection
 from .program import Program
 from .runtime import ScanRuntime, ScanStats
-from .target import Target
+from .target import Target, TargetError
 from .trace import TraceWriter
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
@@ -64,22 +65,31 @@ class RunResult:
 
 
 class Progress:
-    """One line, rewritten in place: simulated time, state, energy so far."""
+    """One line, rewritten in place on a terminal (simulated time, state, energy so far); in a log,
+    one line per state change instead."""
 
     def __init__(self, label: str, meter: EnergyMeter, stream=sys.stderr):
         self.label, self.meter, self.stream = label, meter, stream
         self.t0 = time.perf_counter()
+        self.tty = stream.isatty()
+        self._last_state = None
 
     def __call__(self, t_s: float, program: Program) -> None:
         e = self.meter.motors_total + self.meter.brakes_total
         wall = time.perf_counter() - self.t0
-        self.stream.write(f"\r[{self.label}] t={t_s:6.2f} s  {program.state.name:<9} monitor {program.last_monitor}  "
-                          f"E={e:7.1f} J  wall {wall:5.2f} s ")
+        line = (f"[{self.label}] t={t_s:6.2f} s  {program.state.name:<9} monitor {program.last_monitor}  "
+                f"E={e:7.1f} J  wall {wall:5.2f} s")
+        if self.tty:
+            self.stream.write("\r" + line + " ")
+        elif program.state != self._last_state:
+            self.stream.write(line + "\n")
+        self._last_state = program.state
         self.stream.flush()
 
     def done(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fmu", out_dir: Path | None = None,
@@ -94,7 +104,13 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
         out_dir.mkdir(parents=True, exist_ok=True)
     try:
         if own_target:
-            target.start()
+            try:
+                target.start()
+            except TargetError:
+                raise
+            except Exception as exc:  # a driver that cannot open its bus/connection: say which, plainly
+                raise TargetError(f"cannot start the {target.name} target (check config/cell.yaml): {type(exc).__name__}: {exc}",
+                                  FaultCode.PLANT if target.name == "fmu" else FaultCode.ADS_LOST) from exc
         trace = TraceWriter(out_dir / "trace.csv" if out_dir else None,
                             target.truth_names() if target.simulated_time else (), cfg.scan.trace_flush_s)
         injector = Injector(target, list(injections))
@@ -256,6 +272,9 @@ def run_command(cfg: CellConfig, args) -> int:
     except InjectError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    except TargetError as exc:
+        print(f"cablecell: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     s = result.summary
     status = "completed" if s["completed"] else "NOT completed"
     print(f"{s['controller']} on {s['target']}: {status} in {s['task_time_s']} s task time, "

@@ -109,7 +109,8 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
             except TargetError:
                 raise
             except Exception as exc:  # a driver that cannot open its bus/connection: say which, plainly
-                raise TargetError(f"cannot start the {target.name} target (check config/cell.yaml): {type(exc).__name__}: {exc}",
+                where = " (check config/cell.yaml)" if target.name != "fmu" else ""
+                raise TargetError(f"cannot start the {target.name} target{where}: {type(exc).__name__}: {exc}",
                                   FaultCode.PLANT if target.name == "fmu" else FaultCode.ADS_LOST) from exc
         trace = TraceWriter(out_dir / "trace.csv" if out_dir else None,
                             target.truth_names() if target.simulated_time else (), cfg.scan.trace_flush_s)

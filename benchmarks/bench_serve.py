@@ -1,0 +1,166 @@
+"""`cablecell serve` timing on the FMU target at --pace 1 (1 ms scan, real time).
+
+Prints, for a window of each condition taken while the cell is in Execute (a swing cycle):
+- scan lateness p50/p99 (wake-up after the absolute deadline) and overruns: the bare runtime
+  (ScanRuntime + swing program, no serve layer, no server), serve with nobody connected, serve
+  with the line PLC polling every 10 ms, serve with a client polling flat out;
+- Modbus read round trip (input registers 0-11) median/p99 while executing;
+- the serve layer's cost per scan: status build + exchange(), and the whole scan (PackML + program)
+  against the bare program scan.
+
+    python benchmarks/bench_serve.py [--seconds 4]
+
+Quote medians: this machine is a noisy VM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from pymodbus.client import ModbusTcpClient
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from plc.app import make_program, make_target  # noqa: E402
+from plc.config import CellConfig, load_config  # noqa: E402
+from plc.energy import EnergyMeter  # noqa: E402
+from plc.line.packml import Command, State  # noqa: E402
+from plc.line.registers import HR_LINE_HEARTBEAT, IR_COUNT, IR_STATE  # noqa: E402
+from plc.runtime import ScanRuntime, ScanStats  # noqa: E402
+from plc.serve import ServeApp, ServeOptions, _bounded_stats  # noqa: E402
+from plc.trace import TraceWriter  # noqa: E402
+
+UNIT = 1
+
+
+def pct(data: list[float], q: float) -> float:
+    if not data:
+        return float("nan")
+    s = sorted(data)
+    return s[min(len(s) - 1, max(0, round(q / 100 * len(s)) - 1))]
+
+
+def row(label: str, st: ScanStats) -> str:
+    late = [x / 1000 for x in st.lateness_ns]
+    ex = [x / 1000 for x in st.exec_ns]
+    return (f"{label:<34s} lateness p50 {pct(late, 50):7.1f} us  p99 {pct(late, 99):8.1f} us  "
+            f"overruns {st.overruns:5d}/{st.scans:<6d} scan exec p50 {pct(ex, 50):5.1f} us")
+
+
+def bare_runtime(cfg: CellConfig, seconds: float) -> ScanStats:
+    """The runtime alone (what `cablecell run` paced at 1 would be): the serve layer's baseline."""
+    target = make_target(cfg, "fmu")
+    target.start()
+    try:
+        rt = ScanRuntime(target, make_program(cfg, "swing"), EnergyMeter(cfg), TraceWriter(None, (), 1.0),
+                         cfg.scan.period_s, pace=1.0, watchdog_overruns=10**9)
+        rt.run(lambda p: p.finished, max_time_s=seconds)
+        return rt.stats
+    finally:
+        target.close()
+
+
+class Poller(threading.Thread):
+    """A client reading the status block every `period_s` (0: flat out), writing the heartbeat."""
+
+    def __init__(self, address: tuple[str, int], period_s: float) -> None:
+        super().__init__(daemon=True)
+        self.client = ModbusTcpClient(address[0], port=address[1], timeout=2, retries=0)
+        assert self.client.connect()
+        self.period_s = period_s
+        self.quit = threading.Event()
+        self.rtt_ms: list[float] = []
+        self.record = threading.Event()
+
+    def run(self) -> None:
+        n = 0
+        while not self.quit.is_set():
+            t0 = time.perf_counter()
+            rr = self.client.read_input_registers(0, count=IR_COUNT, device_id=UNIT)
+            dt = (time.perf_counter() - t0) * 1000
+            if self.record.is_set() and not rr.isError():
+                self.rtt_ms.append(dt)
+            n += 1
+            if n % 10 == 0:
+                self.client.write_register(HR_LINE_HEARTBEAT, n & 0xFFFF, device_id=UNIT)
+            if self.period_s:
+                self.quit.wait(self.period_s)
+        self.client.close()
+
+
+def serve_window(cfg: CellConfig, seconds: float, poll_s: float | None) -> tuple[ScanStats, list[float], list[int]]:
+    """Start a swing cycle on a fresh serve (pace 1) and measure `seconds` of Execute."""
+    if poll_s is None:  # nobody talks to the cell: without a heartbeat it would (rightly) go to Held
+        cfg = cfg.model_copy(update={"line": cfg.line.model_copy(update={"heartbeat_timeout_s": 1e6})})
+    with tempfile.TemporaryDirectory() as tmp:
+        app = ServeApp(cfg, ServeOptions(port=0, pace=1.0, state_dir=Path(tmp)), log=lambda s: None)
+        app.start()
+        th = threading.Thread(target=app.run, daemon=True)
+        th.start()
+        ctl = ModbusTcpClient(*app.address[:1], port=app.address[1], timeout=2, retries=0)
+        assert ctl.connect()
+        poller = Poller(app.address, poll_s) if poll_s is not None else None
+        try:
+            for seq, cmd, state in ((1, Command.RESET, State.IDLE), (2, Command.START, State.EXECUTE)):
+                ctl.write_registers(0, [int(cmd), seq], device_id=UNIT)
+                deadline = time.monotonic() + 10
+                while ctl.read_input_registers(IR_STATE, count=1, device_id=UNIT).registers[0] != state:
+                    if time.monotonic() > deadline:
+                        raise RuntimeError(f"cell did not reach {state.name}")
+                    time.sleep(0.005)
+            ctl.write_register(HR_LINE_HEARTBEAT, 1, device_id=UNIT)
+            ctl.close()  # the control client goes quiet; only the poller (if any) talks now
+            if poller is not None:
+                poller.start()
+            time.sleep(0.2)  # let the poller reach its rhythm before the window opens
+            app.runtime.stats = _bounded_stats()  # window starts now (a reference swap)
+            app.cell.exchange_ns.clear()
+            if poller is not None:
+                poller.record.set()
+            time.sleep(seconds)  # the measurement window itself (not a wait on a condition)
+            stats = app.runtime.stats
+            exchange = list(app.cell.exchange_ns)
+            if app.cell.state is not State.EXECUTE:
+                print(f"  (note: the window ended in {app.cell.state.name})")
+        finally:
+            if poller is not None:
+                poller.quit.set()
+                poller.join(5)
+            app.stop()
+            th.join(15)
+        return stats, (poller.rtt_ms if poller is not None else []), exchange
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=4.0, help="measurement window per condition (Execute)")
+    args = ap.parse_args()
+    cfg = load_config()
+    print(f"scan period {cfg.scan.period_s * 1e3:.1f} ms, pace 1, window {args.seconds:g} s of Execute each\n")
+    print(row("bare runtime (no serve, no server)", bare_runtime(cfg, args.seconds)))
+    results = {}
+    for label, poll in (("serve, no client", None), ("serve, line polling every 10 ms", 0.010),
+                        ("serve, client polling flat out", 0.0)):
+        stats, rtt, exchange = serve_window(cfg, args.seconds, poll)
+        results[label] = (stats, rtt, exchange)
+        print(row(label, stats))
+    print()
+    for label in ("serve, line polling every 10 ms", "serve, client polling flat out"):
+        _, rtt, _ = results[label]
+        print(f"Modbus read IR 0-11 round trip ({label[7:]}): median {statistics.median(rtt):.3f} ms, "
+              f"p99 {pct(rtt, 99):.3f} ms over {len(rtt)} reads")
+    print()
+    for label, (_, _, exchange) in results.items():
+        ex = [x / 1000 for x in exchange]
+        print(f"status build + exchange() per scan ({label[7:]}): median {statistics.median(ex):.1f} us, "
+              f"p99 {pct(ex, 99):.1f} us")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,492 @@
+"""`cablecell serve` end to end: the paced scan under PackML on the FMU target, commanded by a real
+Modbus TCP client over loopback (pymodbus), serve running in a background thread in-process (and
+as a subprocess for the CLI). Every wait is on a condition with a timeout, never a bare sleep.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+from pymodbus.client import ModbusTcpClient
+from pymodbus.exceptions import ModbusException
+
+from plc.app import run_cycle
+from plc.config import CellConfig, load_config
+from plc.faults import FaultCode
+from plc.image import DriveMode
+from plc.line.packml import Command, State
+from plc.line.registers import HR_CONTROLLER, HR_LINE_HEARTBEAT, IR_COUNT, CellStatus, decode_status
+from plc.serve import STATE_FILE, ServeApp, ServeOptions
+
+UNIT = 1
+PACE = 20.0
+WAIT_S = 20.0  # generous: a cycle is ≈ 1 s of wall time at --pace 20 on this VM
+REPO = Path(__file__).resolve().parents[1]
+
+
+def wait_for(predicate: Callable[[], object], timeout_s: float = WAIT_S, what: str = "condition") -> object:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.002)
+
+
+class Line:
+    """The line PLC's side: one client for commands and status reads."""
+
+    def __init__(self, address: tuple[str, int]) -> None:
+        self.address = address
+        self.client = ModbusTcpClient(address[0], port=address[1], timeout=2, retries=0)
+        assert self.client.connect()
+        self.seq = 0
+
+    def status(self) -> CellStatus:
+        rr = self.client.read_input_registers(0, count=IR_COUNT, device_id=UNIT)
+        assert not rr.isError(), rr
+        return decode_status(rr.registers)
+
+    def write(self, address: int, value: int) -> None:
+        rr = self.client.write_register(address, value, device_id=UNIT)
+        assert not rr.isError(), rr
+
+    def submit(self, cmd: Command) -> int:
+        self.seq += 1
+        rr = self.client.write_registers(0, [int(cmd), self.seq], device_id=UNIT)
+        assert not rr.isError(), rr
+        return self.seq
+
+    def command(self, cmd: Command, accepted: bool = True) -> CellStatus:
+        """Submit and wait for the handshake (command_ack or command_nak == seq)."""
+        seq = self.submit(cmd)
+        st = self.handshake(seq)
+        assert (st.command_ack == seq) is accepted, (cmd, st)
+        return st
+
+    def handshake(self, seq: int) -> CellStatus:
+        def answered() -> CellStatus | None:
+            st = self.status()
+            return st if seq in (st.command_ack, st.command_nak) else None
+
+        return wait_for(answered, 5.0, f"handshake of seq {seq}")
+
+    def wait_state(self, state: State, timeout_s: float = WAIT_S) -> CellStatus:
+        def reached() -> CellStatus | None:
+            st = self.status()
+            return st if st.state == state else None
+
+        return wait_for(reached, timeout_s, f"state {state.name}")
+
+    def close(self) -> None:
+        self.client.close()
+
+
+class Heartbeat:
+    """The line PLC's heartbeat on a client of its own (ModbusTcpClient is not thread-safe)."""
+
+    def __init__(self, address: tuple[str, int], period_s: float = 0.02) -> None:
+        self.client = ModbusTcpClient(address[0], port=address[1], timeout=2, retries=0)
+        assert self.client.connect()
+        self.period_s = period_s
+        self.beating = threading.Event()
+        self.beating.set()
+        self._quit = threading.Event()
+        self.count = 0
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._quit.is_set():
+            if self.beating.is_set():
+                self.count += 1
+                try:
+                    self.client.write_register(HR_LINE_HEARTBEAT, self.count & 0xFFFF, device_id=UNIT)
+                except (ModbusException, OSError):  # serve has ended (--max-cycles): nothing left to beat for
+                    return
+            self._quit.wait(self.period_s)
+
+    def close(self) -> None:
+        self._quit.set()
+        self._thread.join(5)
+        self.client.close()
+
+
+class Served:
+    """A ServeApp on a background thread with its line client and heartbeat."""
+
+    def __init__(self, cfg: CellConfig, state_dir: Path, max_cycles: int = 0) -> None:
+        self.lines: list[str] = []
+        self.app = ServeApp(cfg, ServeOptions(port=0, pace=PACE, state_dir=state_dir, max_cycles=max_cycles),
+                            log=self.lines.append)
+        self.app.start()
+        self.thread = threading.Thread(target=self.app.run, name="serve", daemon=True)
+        self.thread.start()
+        self.line = Line(self.app.address)
+        self.heartbeat = Heartbeat(self.app.address)
+
+    @property
+    def cell(self):  # noqa: ANN201 (LineCell; plain attribute access for the tests)
+        return self.app.cell
+
+    def truth(self) -> dict[str, float]:
+        return self.app.target.truth()
+
+    def cell_time(self) -> float:
+        return self.app.runtime.k * self.app.cfg.scan.period_s
+
+    def wait_cell_time(self, dt_s: float) -> None:
+        t_end = self.cell_time() + dt_s
+        wait_for(lambda: self.cell_time() >= t_end, WAIT_S, f"{dt_s} s of cell time")
+
+    def cycle(self) -> CellStatus:
+        """Reset (from Stopped/Complete) → Idle → Start → Complete."""
+        self.line.command(Command.RESET)
+        self.line.wait_state(State.IDLE)
+        self.line.command(Command.START)
+        return self.line.wait_state(State.COMPLETE)
+
+    def close(self) -> None:
+        self.heartbeat.close()
+        self.line.close()
+        self.app.stop()
+        self.thread.join(15)
+        assert not self.thread.is_alive(), "serve did not stop"
+        assert self.app.error is None, self.app.error
+
+
+@pytest.fixture(scope="module")
+def cfg() -> CellConfig:
+    return load_config()
+
+
+@pytest.fixture(scope="module")
+def reference(cfg: CellConfig) -> dict:
+    """`cablecell run` of the same config: the energy a served cycle must reproduce."""
+    return run_cycle(cfg, "swing", "fmu").summary
+
+
+@pytest.fixture
+def served(cfg: CellConfig, tmp_path: Path) -> Iterator[Callable[..., Served]]:
+    made: list[Served] = []
+
+    def make(c: CellConfig | None = None, max_cycles: int = 0, state_dir: Path | None = None) -> Served:
+        s = Served(c or cfg, state_dir or tmp_path / "serve", max_cycles)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.close()
+
+
+def _near_target(st: CellStatus, cfg: CellConfig) -> None:
+    assert st.box_x_m == pytest.approx(cfg.task.target_x, abs=0.01)
+    assert st.box_y_m == pytest.approx(cfg.box.height_m / 2, abs=0.01)
+
+
+def test_full_cycle_then_second_cycle_after_reset(served, cfg: CellConfig, reference: dict, tmp_path: Path) -> None:
+    s = served()
+    st = s.line.status()
+    assert st.state == State.STOPPED and st.cycles_done == 0
+    ref_J = reference["energy_J"]["total"]
+
+    st = s.cycle()
+    assert st.cycles_done == 1 and st.fault == 0 and st.monitor == 7
+    assert st.last_cycle_energy_J == pytest.approx(ref_J, rel=0.05)
+    _near_target(st, cfg)
+
+    # Reset puts the plant back at the start (same FMU instance) and the next cycle runs the same.
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    truth = s.truth()
+    assert truth["truth.x"] == pytest.approx(cfg.payload.x0, abs=0.005)
+    assert truth["truth.y"] == pytest.approx(cfg.payload.y0, abs=0.005)
+    s.line.command(Command.START)
+    st = s.line.wait_state(State.COMPLETE)
+    assert st.cycles_done == 2
+    assert st.last_cycle_energy_J == pytest.approx(ref_J, rel=0.05)
+    _near_target(st, cfg)
+
+    saved = json.loads((tmp_path / "serve" / STATE_FILE).read_text())
+    assert saved["cycles_done"] == 2
+    assert saved["total_energy_J"] == pytest.approx(2 * ref_J, rel=0.05)
+    assert any("Execute -> Completing" in line for line in s.lines)
+
+
+def test_hold_mid_cycle_waits_safely_and_resumes(served, cfg: CellConfig) -> None:
+    s = served()
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    s.line.command(Command.START)
+    # mid-lift: monitor 1 has fired and the box is well off the ground
+    wait_for(lambda: s.line.status().monitor == 1 and s.truth()["truth.y"] > cfg.payload.y0 + 0.1, what="mid-lift")
+    s.line.command(Command.HOLD)
+    st = s.line.wait_state(State.HELD)
+    assert st.fault == 0  # a commanded hold is not a fault
+    out = s.cell.out
+    assert all(not m.brake_coil and m.mode == DriveMode.DISABLED for m in out), out
+    y0 = s.truth()["truth.y"]
+    s.wait_cell_time(2.0)
+    truth = s.truth()
+    assert s.line.status().state == State.HELD
+    assert y0 - truth["truth.y"] < 0.002, "the box descends while held"
+    assert abs(truth["truth.vy"]) < 0.01
+
+    s.line.command(Command.UNHOLD)
+    st = s.line.wait_state(State.COMPLETE)
+    assert st.cycles_done == 1 and st.fault == 0
+    _near_target(st, cfg)
+
+
+def test_line_heartbeat_timeout_holds_with_fault_12(served, cfg: CellConfig) -> None:
+    c = cfg.model_copy(update={"line": cfg.line.model_copy(update={"heartbeat_timeout_s": 0.2})})
+    s = served(c)
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    s.line.command(Command.START)
+    s.line.wait_state(State.EXECUTE)
+    s.heartbeat.beating.clear()  # the line PLC stops
+    st = s.line.wait_state(State.HELD)
+    assert st.fault == FaultCode.LINE_HEARTBEAT
+    assert all(not m.brake_coil and m.mode == DriveMode.DISABLED for m in s.cell.out)
+    s.line.command(Command.UNHOLD, accepted=False)  # still stale: refused, nothing changes
+    assert s.line.status().state == State.HELD
+
+    s.heartbeat.beating.set()
+
+    def unhold() -> bool:
+        seq = s.line.submit(Command.UNHOLD)
+        return s.line.handshake(seq).command_ack == seq
+
+    wait_for(unhold, 5.0, "Unhold accepted once the heartbeat runs")
+    st = s.line.wait_state(State.COMPLETE)
+    assert st.fault == 0 and st.cycles_done == 1
+
+    # a line that is not beating cannot start a cycle either
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    s.heartbeat.beating.clear()
+    t_pause = time.monotonic()
+    wait_for(lambda: time.monotonic() - t_pause > 2 * c.line.heartbeat_timeout_s, what="heartbeat stale")
+    s.line.command(Command.START, accepted=False)
+    assert s.line.status().state == State.IDLE
+
+
+def test_refused_commands_change_nothing(served) -> None:
+    s = served()
+    before = s.line.status()
+    for cmd in (Command.START, Command.HOLD, Command.UNHOLD, Command.CLEAR, Command.STOP):
+        seq = s.line.seq + 1
+        st = s.line.command(cmd, accepted=False)
+        assert st.command_nak == seq
+        assert (st.state, st.command_ack, st.fault, st.cycles_done) == (
+            before.state, before.command_ack, before.fault, before.cycles_done)
+    assert any("refused command Start" in line for line in s.lines)
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    s.line.command(Command.RESET, accepted=False)  # Reset in Idle: refused
+    assert s.line.status().state == State.IDLE
+
+
+def test_ptp_selected_by_register_3_completes(served, cfg: CellConfig, reference: dict) -> None:
+    s = served()
+    s.line.write(HR_CONTROLLER, 1)
+    st = s.cycle()
+    assert st.cycles_done == 1 and st.monitor == 7 and st.fault == 0
+    _near_target(st, cfg)
+    assert s.cell.plan.controller == "ptp"
+    # the baseline costs more than the swing method on the same config (paper: 31 % saving)
+    assert st.last_cycle_energy_J > 1.1 * reference["energy_J"]["total"]
+
+
+def test_abort_clear_reset(served, cfg: CellConfig) -> None:
+    s = served()
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    s.line.command(Command.START)
+    wait_for(lambda: s.line.status().monitor >= 1, what="lift")
+    s.line.command(Command.ABORT)
+    st = s.line.wait_state(State.ABORTED)
+    assert st.fault == FaultCode.ESTOP
+    assert all(not m.brake_coil and m.mode == DriveMode.DISABLED for m in s.cell.out)
+    s.line.command(Command.RESET, accepted=False)  # Aborted needs Clear first
+    s.line.command(Command.CLEAR)
+    st = s.line.wait_state(State.STOPPED)
+    assert st.fault == 0
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    assert s.truth()["truth.y"] == pytest.approx(cfg.payload.y0, abs=0.005)  # scenario back at the start
+
+
+def test_stop_mid_cycle_then_new_cycle(served, cfg: CellConfig) -> None:
+    s = served()
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    s.line.command(Command.START)
+    wait_for(lambda: s.line.status().monitor >= 1, what="lift")
+    s.line.command(Command.STOP)
+    st = s.line.wait_state(State.STOPPED)
+    assert st.cycles_done == 0 and st.fault == 0
+    st = s.cycle()
+    assert st.cycles_done == 1
+    _near_target(st, cfg)
+
+
+def test_restart_keeps_cycles_done_and_energy(served, cfg: CellConfig, tmp_path: Path) -> None:
+    state_dir = tmp_path / "persist"
+    first = served(max_cycles=1, state_dir=state_dir)
+    first.line.command(Command.RESET)
+    first.line.wait_state(State.IDLE)
+    first.line.command(Command.START)
+    # --max-cycles 1: serve ends by itself once the cycle is Complete (its count on disk)
+    assert first.app.stopped.wait(WAIT_S), "--max-cycles 1 did not end serve"
+    first.thread.join(10)
+    saved1 = json.loads((state_dir / STATE_FILE).read_text())
+    assert saved1["cycles_done"] == 1 and saved1["completed"]
+    assert first.app.cell.totals.cycles_done == 1
+
+    second = served(state_dir=state_dir)
+    st2 = second.line.status()
+    assert st2.state == State.STOPPED
+    assert st2.cycles_done == 1
+    assert st2.last_cycle_energy_J == pytest.approx(saved1["last_cycle_energy_J"], abs=0.01)
+    st3 = second.cycle()
+    assert st3.cycles_done == 2
+    saved = json.loads((state_dir / STATE_FILE).read_text())
+    assert saved["cycles_done"] == 2
+    assert saved["total_energy_J"] == pytest.approx(saved1["last_cycle_energy_J"] + st3.last_cycle_energy_J,
+                                                    abs=0.02)
+
+
+def test_modbus_flood_does_not_stall_the_scan(served, cfg: CellConfig, reference: dict) -> None:
+    s = served()
+    s.line.command(Command.RESET)
+    s.line.wait_state(State.IDLE)
+    quit_flood = threading.Event()
+    counts = [0, 0]
+
+    def flood(k: int) -> None:
+        client = ModbusTcpClient(*s.app.address[:1], port=s.app.address[1], timeout=2, retries=0)
+        assert client.connect()
+        while not quit_flood.is_set():
+            client.read_input_registers(0, count=IR_COUNT, device_id=UNIT)
+            client.write_register(HR_LINE_HEARTBEAT, counts[k] & 0xFFFF, device_id=UNIT)
+            counts[k] += 1
+        client.close()
+
+    floods = [threading.Thread(target=flood, args=(k,), daemon=True) for k in range(2)]
+    for f in floods:
+        f.start()
+    try:
+        scans0 = s.app.runtime.stats.scans
+        t0 = time.monotonic()
+        hb0 = s.line.status().cell_heartbeat
+        s.line.command(Command.START)
+        st = s.line.wait_state(State.COMPLETE, 60.0)
+        wall = time.monotonic() - t0
+    finally:
+        quit_flood.set()
+        for f in floods:
+            f.join(5)
+    report = s.app.scan_report()
+    print(f"\nflood: {sum(counts)} request pairs in {wall:.2f} s; scans {report['scans'] - scans0}; "
+          f"overruns {report['overruns']}; lateness p50 {report['lateness_us_p50']:.0f} us "
+          f"p99 {report['lateness_us_p99']:.0f} us; exchange p50 {report['exchange_us_p50']:.1f} us")
+    # the clients were served all along (≈ 300 request pairs/s: at --pace 20 the scan runs
+    # back to back and the server thread gets the GIL at switch intervals)
+    assert sum(counts) > 100
+    assert st.cycles_done == 1 and st.fault == 0
+    assert st.last_cycle_energy_J == pytest.approx(reference["energy_J"]["total"], rel=0.05)
+    # the scan kept running faster than real time (12.7 s of cell time) and its heartbeat kept counting
+    assert wall < reference["sim_time_s"]
+    assert (st.cell_heartbeat - hb0) & 0xFFFF >= int(wall / cfg.line.cell_heartbeat_s) // 2
+    assert report["overruns"] >= 0 and report["lateness_us_p99"] > 0
+
+
+# -- the CLI verb as a subprocess ------------------------------------------------------------------
+def _spawn(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, tuple[str, int]]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plc.cli", "serve", "--pace", str(PACE), "--modbus", "127.0.0.1:0",
+         "--state-dir", str(tmp_path / "cli"), *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if line.startswith("listening on "):
+            host, _, port = line.split()[-1].rpartition(":")
+            return proc, (host, int(port))
+        if not line and proc.poll() is not None:
+            break
+    proc.kill()
+    raise AssertionError(f"serve did not print its address: {proc.stderr.read() if proc.stderr else ''}")
+
+
+def test_cli_serve_max_cycles(tmp_path: Path) -> None:
+    proc, address = _spawn(tmp_path, "--max-cycles", "1")
+    try:
+        line, hb = Line(address), Heartbeat(address)
+        try:
+            line.command(Command.RESET)
+            line.wait_state(State.IDLE)
+            line.command(Command.START)
+            out, err = proc.communicate(timeout=60)  # exits by itself after the cycle
+        finally:
+            hb.close()
+            line.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "Completing -> Complete" in out and "stopped in Complete" in out
+    assert json.loads((tmp_path / "cli" / STATE_FILE).read_text())["cycles_done"] == 1
+
+
+def test_cli_serve_sigterm_is_a_clean_stop(tmp_path: Path) -> None:
+    proc, address = _spawn(tmp_path)
+    try:
+        line = Line(address)
+        line.command(Command.RESET)
+        line.wait_state(State.IDLE)
+        line.close()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped in Idle" in out
+    # the port is free again: the server was stopped, not left behind
+    with pytest.raises(OSError):
+        socket.create_connection(address, timeout=1).close()
+
+
+def test_cli_serve_bad_modbus_address_exits_2(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "plc.cli", "serve", "--modbus", "nohostport"], cwd=REPO,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--modbus" in r.stderr
+
+
+def test_cell_heartbeat_counts_at_the_configured_rate(served, cfg: CellConfig) -> None:
+    s = served()
+    t0, h0 = time.monotonic(), s.line.status().cell_heartbeat
+    wait_for(lambda: time.monotonic() - t0 > 0.5, what="0.5 s")
+    h1 = s.line.status().cell_heartbeat
+    expected = 0.5 / cfg.line.cell_heartbeat_s
+    assert (h1 - h0) & 0xFFFF >= math.floor(expected) - 2

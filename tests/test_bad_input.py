@@ -1,0 +1,439 @@
+"""Bad input and data (issue 7): config errors name their key and exit 2 without a run directory;
+the Modbus server survives fuzzing and floods without stalling the scan; traces and summaries are
+never half-written, even when the process is killed with SIGKILL mid-cycle."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import statistics
+import struct
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+from pymodbus.client import ModbusTcpClient
+
+from plc.app import write_json_atomic
+from plc.cli import main
+from plc.config import CONFIG_DIR, ConfigError, load_config
+from plc.line.modbus_server import LineServer
+from plc.line.packml import State
+from plc.line.registers import IR_COUNT, CellStatus, encode_status
+
+REPO = Path(__file__).resolve().parent.parent
+UNIT = 1  # config/line.yaml device_id
+
+
+def wait_for(predicate: Callable[[], object], timeout_s: float, what: str) -> object:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.01)
+
+
+# -- config ------------------------------------------------------------------------------------------
+# (--set overrides, key the one-line message must name)
+BAD_SETS: list[tuple[list[str], str]] = [
+    (["payload.mass=-1"], "payload.mass"),                       # invalid value (≤ 0)
+    (["payload.mass=1000"], "payload.mass"),                     # invalid value (> 100 kg)
+    (["payload.mass=heavy"], "payload.mass"),                    # wrong type
+    (["payload.mass="], "payload.mass"),                         # empty value
+    (["payload.mass"], "payload.mass"),                          # not key=value
+    (["payload.colour=red"], "payload.colour"),                  # unknown nested key
+    (["nosuch.key=1"], "nosuch"),                                # unknown top-level key
+    (["payload={}"], "payload.mass"),                            # missing keys
+    (["scan.period_s=0"], "scan.period_s"),                      # out of range
+    (["scan.period_s=0.00015"], "scan.period_s"),                # not a multiple of plant.step_s
+    (["scan.watchdog_overruns=2.5"], "scan.watchdog_overruns"),  # wrong type (int)
+    (["task.target_x=5"], "task.target_x"),                      # outside the workspace
+    (["payload.x0=-9"], "payload.x0"),                           # outside the workspace
+    (["payload.y0=0.0"], "payload.y0"),                          # box below the ground
+    (["task.lift_height=0.15"], "task.lift_height"),             # would not clear the neighbour
+    (["geometry.pulley_top_m=1.5"], "geometry.pulley_top_m"),    # scalar for a pair
+    (["geometry.pulley_top_m=[0, a]"], "geometry.pulley_top_m"),  # wrong element type
+    (["motors.left.brake_normally_on=maybe"], "motors.left.brake_normally_on"),  # not a bool
+    (["motors.top.gear_ratio=[70]"], "motors.top.gear_ratio"),   # list for a number
+    (["limits.state_timeout_factor=1"], "limits.state_timeout_factor"),  # must be > 1
+    (["camera.latency_frames=-1"], "camera.latency_frames"),
+    (["line.port=70000"], "line.port"),
+    (["cell.ads.ip_address=not-an-ip"], "cell.ads.ip_address"),
+    (["cell.vesc.left.direction=0"], "cell.vesc.left"),
+    (["plant.step_s=0.01"], "plant.step_s"),
+    (["payload.mass=20", "task.timeout_s=-3"], "task.timeout_s"),  # the bad one of several
+]
+
+# (overlay file text, key the message must name; "{path}" is the overlay's own path)
+BAD_OVERLAYS: list[tuple[str, str]] = [
+    ("extra: 1\n", "extra"),                                     # unknown top-level key
+    ("payload:\n  mass: 14\n  colour: red\n", "payload.colour"),  # unknown nested key
+    ("scan: 5\n", "scan"),                                       # wrong type for a section
+    ("payload:\n  mass: heavy\n", "payload.mass"),               # wrong type
+    ("motors:\n  top:\n    resistance_ohm: -1\n", "motors.top.resistance_ohm"),  # invalid nested value
+    ("limits:\n  camera_stale_s: null\n", "limits.camera_stale_s"),
+    ("- a\n- b\n", "{path}"),                                    # not a mapping
+    ("payload: [unclosed\n", "{path}"),                          # not YAML
+]
+
+
+def _run_cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    code = main(args)
+    return code, capsys.readouterr().err
+
+
+def _assert_config_error(code: int, err: str, key: str, out_dir: Path) -> None:
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, f"expected one line, got {lines}"
+    assert lines[0].startswith(f"cablecell: config error: {key}"), lines[0]
+    assert len(lines[0]) > len(f"cablecell: config error: {key}: ")  # and says what is wrong
+    assert not out_dir.exists(), "a run directory was written for a bad config"
+
+
+@pytest.mark.parametrize("sets,key", BAD_SETS, ids=[" ".join(s) for s, _ in BAD_SETS])
+def test_bad_override_names_its_key_and_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                sets: list[str], key: str) -> None:
+    out = tmp_path / "run"
+    args = ["run", "--quiet", "--out", str(out)]
+    for s in sets:
+        args += ["--set", s]
+    _assert_config_error(*_run_cli(args, capsys), key=key, out_dir=out)
+
+
+@pytest.mark.parametrize("text,key", BAD_OVERLAYS, ids=[k + ":" + t.splitlines()[0] for t, k in BAD_OVERLAYS])
+def test_bad_overlay_file_names_its_key_and_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                    text: str, key: str) -> None:
+    overlay = tmp_path / "bad.yaml"
+    overlay.write_text(text)
+    out = tmp_path / "run"
+    code, err = _run_cli(["run", "--quiet", "--out", str(out), "--config", str(overlay)], capsys)
+    _assert_config_error(code, err, key.replace("{path}", str(overlay)), out)
+
+
+def test_missing_overlay_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "nope.yaml"
+    out = tmp_path / "run"
+    code, err = _run_cli(["run", "--quiet", "--out", str(out), "--config", str(missing)], capsys)
+    _assert_config_error(code, err, str(missing), out)
+    assert "not found" in err
+
+
+def test_config_error_in_a_subprocess_prints_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "plc.cli", "run", "--quiet", "--out", str(out),
+                        "--set", "scan.period_s=fast"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and p.stdout == ""
+    assert p.stderr.strip().splitlines() == [p.stderr.strip()]
+    assert p.stderr.startswith("cablecell: config error: scan.period_s: ")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("section,key", [("task", "timeout_s"), ("limits", "slack_m"), ("motors", "right")])
+def test_a_key_missing_from_the_default_files_is_named(tmp_path: Path, section: str, key: str) -> None:
+    cfg_dir = tmp_path / "config"
+    shutil.copytree(CONFIG_DIR, cfg_dir)
+    for path in cfg_dir.glob("*.yaml"):
+        tree = yaml.safe_load(path.read_text())
+        if isinstance(tree, dict) and section in tree and key in tree[section]:
+            del tree[section][key]
+            path.write_text(yaml.safe_dump(tree))
+            break
+    else:
+        pytest.fail(f"{section}.{key} not in the default files")
+    with pytest.raises(ConfigError) as exc:
+        load_config(config_dir=cfg_dir)
+    assert exc.value.key == f"{section}.{key}" and exc.value.message == "missing key"
+
+
+# -- Modbus: fuzz and floods ---------------------------------------------------------------------
+# Senders run in their own processes, as a line PLC would: the test process holds only the server
+# thread and the scan-like loop, so exchange() times measure the server, not a GIL shared with clients.
+_SENDER = textwrap.dedent(r'''
+    import random, socket, struct, sys, time
+    host, port, seed, n, mode = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+    rng = random.Random(seed)
+
+    def mbap(pdu, tid=None, proto=0, unit=1, length=None):
+        tid = rng.randrange(65536) if tid is None else tid
+        return struct.pack(">HHHB", tid, proto, len(pdu) + 1 if length is None else length, unit) + pdu
+
+    def frame():
+        k = rng.randrange(9)
+        if k == 0:                                    # random bytes
+            return bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+        if k == 1:                                    # truncated MBAP header
+            return mbap(b"\x04\x00\x00\x00\x01")[: rng.randrange(1, 7)]
+        if k == 2:                                    # wrong length field
+            pdu = struct.pack(">BHH", 4, 0, 11)
+            return mbap(pdu, length=rng.choice([0, 1, 2, len(pdu), len(pdu) + 9, 255, 65535]))
+        if k == 3:                                    # random function code and payload
+            return mbap(bytes([rng.randrange(256)]) + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 20))))
+        if k == 4:                                    # reads at out-of-range addresses / counts
+            fc = rng.choice([3, 4, 1, 2])
+            return mbap(struct.pack(">BHH", fc, rng.randrange(65536), rng.choice([0, 1, 125, 126, 2000, 65535])))
+        if k == 5:                                    # single writes anywhere, any value
+            return mbap(struct.pack(">BHH", 6, rng.choice([0, 1, 2, 3, 4, 5, 100, 65535]), rng.randrange(65536)))
+        if k == 6:                                    # multiple writes with lying byte counts
+            cnt = rng.randrange(0, 130)
+            data = bytes(rng.randrange(256) for _ in range(2 * rng.randrange(0, 10)))
+            return mbap(struct.pack(">BHHB", 16, rng.randrange(8), cnt, rng.randrange(256)) + data)
+        if k == 7:                                    # wrong protocol id / unit id
+            return mbap(struct.pack(">BHH", 4, 0, 11), proto=rng.randrange(1, 65536), unit=rng.randrange(256))
+        return mbap(struct.pack(">BHH", 4, 0, 11))     # a valid read now and then
+
+    def connect():
+        s = socket.create_connection((host, port), timeout=1.0)
+        s.settimeout(0.005)
+        return s
+
+    sent = 0
+    s = connect()
+    while sent < n:
+        data = frame() if mode == "fuzz" else mbap(struct.pack(">BHH", rng.choice([3, 4]), 0, 5))
+        try:
+            s.sendall(data)
+            sent += 1
+            try:
+                s.recv(4096)
+            except socket.timeout:
+                pass
+            if mode == "fuzz" and rng.random() < 0.05:  # start over: a partial frame may be pending
+                s.close()
+                s = connect()
+        except OSError:                                 # the server dropped us: reconnect
+            s.close()
+            s = connect()
+    s.close()
+    print(sent)
+''')
+
+
+class ScanLoop:
+    """Calls exchange() every 1 ms (absolute deadlines) as the scan does; records each call's time."""
+
+    def __init__(self, server: LineServer) -> None:
+        self.server = server
+        self.durations: list[float] = []
+        self.last_status: CellStatus | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="scan", daemon=True)
+
+    def _run(self) -> None:
+        k = 0
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            status = CellStatus(State.EXECUTE, command_ack=k % 65536, cell_heartbeat=k % 65536, monitor=k % 8,
+                                cycles_done=k, last_cycle_energy_J=723.74, box_x_m=0.2, box_y_m=0.1)
+            a = time.perf_counter()
+            self.server.exchange(status)
+            self.durations.append(time.perf_counter() - a)
+            self.last_status = status
+            k += 1
+            remaining = t0 + k * 0.001 - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
+
+    def __enter__(self) -> ScanLoop:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        assert not self._thread.is_alive()
+
+
+@pytest.fixture
+def server() -> Iterator[LineServer]:
+    srv = LineServer(load_config(), host="127.0.0.1", port=0)
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+def _senders(server: LineServer, mode: str, clients: int, frames_each: int) -> list[subprocess.Popen[str]]:
+    host, port = server.address
+    return [subprocess.Popen([sys.executable, "-c", _SENDER, host, str(port), str(1000 + i), str(frames_each), mode],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(clients)]
+
+
+def _finish(procs: list[subprocess.Popen[str]], frames_each: int) -> None:
+    for p in procs:
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+        assert int(out.strip()) == frames_each
+
+
+def _assert_valid_read_answers(server: LineServer, scan: ScanLoop) -> None:
+    host, port = server.address
+    client = ModbusTcpClient(host, port=port, timeout=2.0)
+    assert client.connect()
+    try:
+        rr = client.read_input_registers(0, count=IR_COUNT, device_id=UNIT)
+        assert not rr.isError(), rr
+        assert scan.last_status is not None
+        assert rr.registers == list(encode_status(scan.last_status))  # the scan has stopped: exact
+        hr = client.read_holding_registers(0, count=5, device_id=UNIT)
+        assert not hr.isError() and list(hr.registers) == list(server.holding_words())
+    finally:
+        client.close()
+
+
+def _report(name: str, durations: list[float]) -> tuple[float, float]:
+    med_us = statistics.median(durations) * 1e6
+    max_ms = max(durations) * 1e3
+    print(f"\n{name}: {len(durations)} exchange() calls, median {med_us:.1f} µs, max {max_ms:.2f} ms")
+    return med_us, max_ms
+
+
+EXCHANGE_MAX_MS = 20.0
+
+
+def test_fuzzed_frames_never_crash_the_server_or_stall_the_scan(server: LineServer) -> None:
+    frames_each, clients = 1500, 2  # 3000 frames
+    with ScanLoop(server) as scan:
+        procs = _senders(server, "fuzz", clients, frames_each)
+        _finish(procs, frames_each)
+        wait_for(lambda: len(scan.durations) > 100, 5.0, "scan loop running")
+    assert server.running
+    _assert_valid_read_answers(server, scan)
+    med_us, max_ms = _report("fuzz", scan.durations)
+    assert max_ms < EXCHANGE_MAX_MS and med_us < 100.0
+    st = server.stats()
+    assert st.exceptions > 0  # the fuzz did reach the map's validation
+
+
+def test_floods_from_several_clients_at_once(server: LineServer) -> None:
+    frames_each, clients = 2000, 8
+    with ScanLoop(server) as scan:
+        procs = _senders(server, "flood", clients, frames_each) + _senders(server, "fuzz", 2, 500)
+        for p in procs[:clients]:
+            out, err = p.communicate(timeout=120)
+            assert p.returncode == 0, err
+            assert int(out.strip()) == frames_each
+        _finish(procs[clients:], 500)
+    assert server.running
+    _assert_valid_read_answers(server, scan)
+    med_us, max_ms = _report("flood", scan.durations)
+    assert max_ms < EXCHANGE_MAX_MS and med_us < 100.0
+    assert server.stats().reads >= clients * frames_each // 2
+
+
+def test_raw_garbage_on_a_socket_then_a_valid_request_on_another(server: LineServer) -> None:
+    """A connection left with half a frame does not block other clients."""
+    host, port = server.address
+    stuck = socket.create_connection((host, port), timeout=1.0)
+    stuck.sendall(struct.pack(">HHHB", 1, 0, 200, 1) + b"\x04\x00")  # promises 199 more bytes, never sends
+    with ScanLoop(server) as scan:
+        wait_for(lambda: scan.last_status is not None, 5.0, "first exchange")
+    try:
+        _assert_valid_read_answers(server, scan)
+    finally:
+        stuck.close()
+
+
+# -- traces and summaries ------------------------------------------------------------------------------
+def _check_trace(path: Path) -> int:
+    """Header + complete rows only; returns the number of data rows."""
+    text = path.read_text()
+    assert text.endswith("\n"), "trace ends in a partial row"
+    lines = text.splitlines()
+    header = lines[0].split(",")
+    assert header[:3] == ["t", "state", "monitor"]
+    for k, line in enumerate(lines[1:], start=1):
+        cells = line.split(",")
+        assert len(cells) == len(header), f"row {k} has {len(cells)} of {len(header)} columns"
+        float(cells[0])
+    return len(lines) - 1
+
+
+def _check_summary(path: Path) -> dict | None:
+    if not path.exists():
+        return None
+    return json.loads(path.read_text())  # complete JSON or the test fails
+
+
+def _data_lines(path: Path) -> int:
+    try:
+        with open(path, "rb") as fh:
+            return max(0, fh.read().count(b"\n") - 1)
+    except FileNotFoundError:
+        return 0
+
+
+@pytest.mark.parametrize("blocked", [True, False], ids=["killed-in-a-blocked-scan", "killed-while-scanning"])
+def test_trace_readable_after_sigkill_mid_cycle(tmp_path: Path, blocked: bool) -> None:
+    """`cablecell run` killed with SIGKILL mid-cycle: trace.csv holds the header and whole rows only;
+    summary.json is absent or complete. The trace flushes every trace_flush_s of wall time (0.05 s here,
+    since the FMU runs the whole cycle in well under the default 1 s)."""
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "plc.cli", "run", "--quiet", "--out", str(out), "--set", "scan.trace_flush_s=0.05"]
+    if blocked:
+        args += ["--inject", "blocked_scan@6.0+60"]  # the scan sleeps 60 s in the swing
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        trace = out / "trace.csv"
+        if blocked:
+            # rows up to t = 6 s are in memory; the last flush before the block has written > 1 of them
+            wait_for(lambda: _data_lines(trace) > 1000, 60.0, "a flushed trace")
+        else:
+            wait_for(lambda: _data_lines(trace) > 1, 60.0, "a flushed trace")
+        assert p.poll() is None, "the run ended before it could be killed"
+        p.send_signal(signal.SIGKILL)
+        assert p.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+    rows = _check_trace(trace)
+    assert rows > 1
+    if blocked:
+        assert rows <= 6000  # nothing after the blocked scan at 6 s
+    summary = _check_summary(out / "summary.json")
+    assert summary is None or summary["scans"] >= rows
+
+
+def test_summary_written_atomically_after_a_normal_run(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["run", "--quiet", "--out", str(out)]) == 0
+    assert not list(out.glob("*.tmp")), "a temporary file was left behind"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] and summary["fault"] is None
+    assert _check_trace(out / "trace.csv") == summary["scans"]
+
+
+def test_failed_summary_write_leaves_the_old_file_intact(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "summary.json"
+    write_json_atomic(path, {"run": 1})
+
+    def broken_dump(obj: object, fh: object, **kw: object) -> None:
+        fh.write('{"run": 2, "half')  # type: ignore[attr-defined]
+        raise OSError("disk full")
+
+    monkeypatch.setattr(json, "dump", broken_dump)
+    with pytest.raises(OSError):
+        write_json_atomic(path, {"run": 2})
+    monkeypatch.undo()
+    assert json.loads(path.read_text()) == {"run": 1}
+
+
+def test_fault_run_exits_3_and_writes_a_complete_summary(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["run", "--quiet", "--out", str(out), "--inject", "drive_fault:top@3.0"]) == 3
+    s = json.loads((out / "summary.json").read_text())
+    assert s["fault"]["kind"] == "drive_fault" and s["fault"]["safe_state"] is True
+    assert not list(out.glob("*.tmp"))

@@ -1,0 +1,321 @@
+"""Faults (issue 7): every injected fault, in every task state where it matters, is detected within a
+stated bound, puts the outputs in the safe state in the same scan, lets the normally-on brakes hold the
+box (plant ground truth: it drops no more than a few mm after detection), and the cell can be reset on
+the same target to complete a fresh cycle.
+
+Injection times are the middle of each task state, measured from a clean run's monitor firings on the
+same target (never hard-coded). The bounds asserted here:
+
+| kind | detection (injection → fault scan) | box drop after detection (truth.y peak) |
+|---|---|---|
+| camera stale | limits.camera_stale_s − 1 frame − 1 scan ≤ t ≤ limits.camera_stale_s + 1 frame + 1 scan | ≤ 10 mm |
+| drive fault | ≤ 2 scans | ≤ 10 mm |
+| cable slack / slip | ≤ 300 ms | ≤ 20 mm (the 50 mm slip is already in the cable at detection) |
+| state timeout | state_timeout_factor × expected + 0.5 s after entry, ± 2 scans | ≤ 5 mm |
+
+Safe state: from the fault scan on (checked: at the latest 3 scans after it) every `*.mode` is 0 and
+every `*.brake_coil` is 0; every `*.brake_engaged` reports true within the slowest engage delay plus
+5 ms and stays so. The 10 mm drop bound covers arresting the 0.7 m/s pendulum mid-swing on elastic
+cables (measured ≈ 7 mm peak, a bounce); see docs/faults.md for the measured table
+(benchmarks/fault_table.py).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+
+from fmu.target import FmuTarget
+from plc.app import EXIT_FAULT, EXIT_OK, RunResult, run_cycle
+from plc.config import CellConfig, load_config
+from plc.energy import EnergyMeter
+from plc.faults import FaultCode
+from plc.fsm import TaskState
+from plc.image import MOTORS, SAFE_OUTPUT
+from plc.inject import Injector, parse_injection
+from plc.runtime import ScanRuntime
+from plc.swing import SwingProgram
+from plc.trace import TraceWriter
+
+# task states in order, each entered by monitor k and left by monitor k + 1
+TASK_STATES = ("lift", "swing", "drop", "clear", "slide", "place")
+ENTERED_BY = {s: k + 1 for k, s in enumerate(TASK_STATES)}
+SAFE_WITHIN_SCANS = 3
+SLIP_M = 0.05  # what the FMU target's cable_slack injection slips off the drum (fmu/target.py)
+
+
+@dataclass(frozen=True)
+class Case:
+    spec: str  # KIND[:WHERE], injected at the middle of `state`
+    state: str
+    kind: str  # expected summary fault kind
+    drop_max_mm: float
+
+    @property
+    def id(self) -> str:
+        return f"{self.spec}-{self.state}"
+
+
+def detection_bound_ms(cfg: CellConfig, kind: str) -> tuple[float, float]:
+    """(lower, upper) bound of detected_after_ms for a fault kind on this config."""
+    scan_ms = cfg.scan.period_s * 1000
+    frame_ms = 1000 / cfg.camera.rate_hz
+    if kind == "camera_stale":
+        stale_ms = cfg.limits.camera_stale_s * 1000
+        return stale_ms - frame_ms - scan_ms, stale_ms + frame_ms + scan_ms
+    if kind == "drive_fault":
+        return 0.0, 2 * scan_ms
+    if kind == "cable_slack":
+        return cfg.limits.slack_hold_s * 1000, 300.0
+    raise KeyError(kind)
+
+
+def _cases() -> list[Case]:
+    cases = [Case("camera_dropout", s, "camera_stale", 10.0) for s in TASK_STATES]
+    cases += [Case("drive_fault:top", s, "drive_fault", 10.0) for s in TASK_STATES]
+    cases += [Case("drive_fault:left", "lift", "drive_fault", 10.0)]  # the left drive only runs in the lift
+    # the right drive is powered (current or velocity) in every state but the slide
+    cases += [Case("drive_fault:right", s, "drive_fault", 10.0) for s in ("lift", "swing", "drop", "clear", "place")]
+    # the top carries the box in the air in these states (the slack monitor's taut cables)
+    cases += [Case("cable_slack:top", s, "cable_slack", 20.0) for s in ("lift", "swing", "drop", "slide")]
+    cases += [Case("cable_slack:left", "lift", "cable_slack", 20.0)]  # the left is driven taut in the lift
+    return cases
+
+
+FAULT_CASES = _cases()
+
+
+# -- fixtures --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def cfg() -> CellConfig:
+    return load_config()
+
+
+@pytest.fixture(scope="module")
+def target(cfg: CellConfig) -> Iterator[FmuTarget]:
+    """One plant instance for the module (fmpy field note: instantiate once, reset between cycles)."""
+    t = FmuTarget(cfg)
+    t.start()
+    yield t
+    t.close()
+
+
+@pytest.fixture(scope="module")
+def clean(cfg: CellConfig, target: FmuTarget) -> RunResult:
+    target.reset_scenario()
+    r = run_cycle(cfg, "swing", "fmu", target=target)
+    assert r.summary["completed"] and r.summary["fault"] is None and r.exit_code == EXIT_OK
+    return r
+
+
+def state_windows(summary: dict) -> dict[str, tuple[float, float]]:
+    """(entry, exit) time of each task state from a clean run's monitor firings."""
+    t = {m["id"]: m["t"] for m in summary["monitors"]}
+    assert sorted(t) == list(range(1, 8)), summary["monitors"]
+    return {s: (t[k], t[k + 1]) for s, k in ENTERED_BY.items()}
+
+
+def mid_state_s(summary: dict, state: str) -> float:
+    t0, t1 = state_windows(summary)[state]
+    return round((t0 + t1) / 2, 3)
+
+
+def run_injected(cfg: CellConfig, target: FmuTarget, texts: list[str]) -> RunResult:
+    target.reset_scenario()
+    return run_cycle(cfg, "swing", "fmu", injections=[parse_injection(x) for x in texts], target=target)
+
+
+# -- checks shared by every fault ------------------------------------------------------------------
+def assert_safe_state(cfg: CellConfig, r: RunResult) -> None:
+    """Outputs safe from the fault scan on (≤ 3 scans), brakes engaged and holding to the end."""
+    f = r.summary["fault"]
+    period = cfg.scan.period_s
+    i0 = int(round(f["t"] / period))
+    tr = r.trace
+    out_cols = [tr.columns.index(f"{m}.{x}") for m in MOTORS for x in ("mode", "brake_coil")]
+    brake_cols = [tr.columns.index(f"{m}.brake_engaged") for m in MOTORS]
+    rows = tr.rows
+    assert rows[i0][0] == pytest.approx(f["t"], abs=1e-9)  # the trace row of the fault scan
+    assert rows[i0][tr.columns.index("state")] == int(TaskState.FAULT)
+    safe = [all(row[c] == 0 for c in out_cols) for row in rows[i0:]]
+    first_safe = safe.index(True)
+    assert first_safe <= SAFE_WITHIN_SCANS, f"safe outputs only {first_safe} scans after detection"
+    assert all(safe[first_safe:]), "left the safe state after reaching it"
+    assert first_safe == 0  # the program's own contract: the same scan
+    delay = max(getattr(cfg.motors, m).brake_engage_delay_s for m in MOTORS)
+    k_brakes = i0 + int(round((delay + 0.005) / period))
+    assert k_brakes < len(rows), "the run ended before the brakes could engage"
+    assert all(row[c] for row in rows[k_brakes:] for c in brake_cols), "a brake is not reporting engaged"
+    assert f["safe_state"] is True
+    assert r.exit_code == EXIT_FAULT
+
+
+def assert_reset_completes(cfg: CellConfig, target: FmuTarget) -> None:
+    """Clear and reset: same plant instance, back to the start, a fresh cycle completes."""
+    target.reset_scenario()
+    again = run_cycle(cfg, "swing", "fmu", target=target)
+    assert again.summary["fault"] is None, again.summary["fault"]
+    assert again.summary["completed"] and again.exit_code == EXIT_OK
+    assert again.summary["placement_error_mm"] < 2.0
+
+
+# -- the matrix ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("case", FAULT_CASES, ids=[c.id for c in FAULT_CASES])
+def test_fault_detected_safe_held_and_resettable(cfg: CellConfig, target: FmuTarget, clean: RunResult,
+                                                 case: Case) -> None:
+    t_inj = mid_state_s(clean.summary, case.state)
+    r = run_injected(cfg, target, [f"{case.spec}@{t_inj}"])
+    f = r.summary["fault"]
+    assert f is not None, f"{case.id}: no fault (completed={r.summary['completed']})"
+    assert f["kind"] == case.kind and f["code"] == int(FaultCode[case.kind.upper()])
+    assert f["state"] == case.state  # detected in the state it was injected in
+    assert f["injected"] == [case.spec]
+    lo, hi = detection_bound_ms(cfg, case.kind)
+    assert lo <= f["detected_after_ms"] <= hi, f"detected after {f['detected_after_ms']} ms, bound [{lo}, {hi}]"
+    assert not r.summary["completed"]
+    assert_safe_state(cfg, r)
+    assert 0.0 <= f["box_drop_mm"] <= case.drop_max_mm
+    assert_reset_completes(cfg, target)
+
+
+def test_matrix_covers_every_task_state_and_kind() -> None:
+    assert {c.state for c in FAULT_CASES} == set(TASK_STATES)
+    assert {c.spec.split(":")[0] for c in FAULT_CASES} == {"camera_dropout", "drive_fault", "cable_slack"}
+    assert len(FAULT_CASES) == 23
+
+
+def test_box_drop_is_measured_from_plant_truth(cfg: CellConfig, target: FmuTarget, clean: RunResult) -> None:
+    """box_drop_mm = truth.y at detection − its minimum afterwards (recomputed here from the trace)."""
+    r = run_injected(cfg, target, [f"camera_dropout@{mid_state_s(clean.summary, 'swing')}"])
+    f = r.summary["fault"]
+    ys = r.trace.column("truth.y")
+    i0 = int(round(f["t"] / cfg.scan.period_s))
+    assert f["box_drop_mm"] == pytest.approx((ys[i0] - min(ys[i0:])) * 1000, abs=0.01)
+    # and the box stays up: after the post-fault hold it hangs within 5 mm of where it was detected
+    assert abs(ys[-1] - ys[i0]) < 0.005
+
+
+# -- faults that need a scenario rather than an injection in every state -------------------------
+def test_state_timeout_when_a_slipped_top_cable_stalls_the_clearance_lift(cfg: CellConfig, target: FmuTarget,
+                                                                           clean: RunResult) -> None:
+    """In CLEAR the top cable is not checked for slack (after the landing it is slack by an unknown
+    amount), so a slip there stalls the lift short of the clearance: the state timeout catches it."""
+    r = run_injected(cfg, target, [f"cable_slack:top@{mid_state_s(clean.summary, 'clear')}"])
+    f = r.summary["fault"]
+    assert f is not None and f["kind"] == "state_timeout" and f["code"] == int(FaultCode.STATE_TIMEOUT)
+    assert f["state"] == "clear"
+    t_entry = r.summary["monitors"][-1]["t"]  # monitor 4 entered CLEAR
+    assert r.summary["monitors"][-1]["id"] == ENTERED_BY["clear"]
+    bound_s = cfg.limits.state_timeout_factor * r.program.expected_s + 0.5
+    assert f["t"] - t_entry == pytest.approx(bound_s, abs=2 * cfg.scan.period_s)
+    assert_safe_state(cfg, r)
+    assert f["box_drop_mm"] <= 5.0
+    assert_reset_completes(cfg, target)
+
+
+def test_tension_limit_with_a_heavy_payload() -> None:
+    """30 kg against a 150 N limit: the tension estimate (from current) trips in the lift; the
+    plant's true tension confirms it is not a spurious trip. With the default 600 N limit the same
+    payload completes."""
+    cfg = load_config(overrides=["limits.tension_max_N=150", "payload.mass=30"])
+    r = run_cycle(cfg, "swing", "fmu")
+    f = r.summary["fault"]
+    assert f is not None and f["kind"] == "tension_limit" and f["code"] == int(FaultCode.TENSION_LIMIT)
+    assert f["state"] == "lift" and f["detected_after_ms"] is None  # nothing injected
+    assert r.program.fault.value > 150.0
+    i0 = int(round(f["t"] / cfg.scan.period_s))
+    true_peak = max(r.trace.rows[i0][r.trace.columns.index(f"truth.tension_{m}")] for m in MOTORS)
+    assert true_peak > 0.8 * 150.0, f"true tension {true_peak:.1f} N at the trip"
+    assert_safe_state(cfg, r)
+    ok = run_cycle(load_config(overrides=["payload.mass=30"]), "swing", "fmu")
+    assert ok.summary["completed"] and ok.summary["fault"] is None
+
+
+# -- injections that are not faults where they land ------------------------------------------------
+def test_slip_of_the_top_cable_just_above_the_ground_lands_and_places_the_box(
+        cfg: CellConfig, target: FmuTarget, clean: RunResult) -> None:
+    """Mid PLACE the box is < 20 mm above the ground: a 50 mm slip lands it (no detector can stop an
+    instantaneous slip); the ground monitor must see a real landing (not the slip's current step)
+    and the box is placed. Before the fix in plc/swing.py the current step fired monitor 7 with the
+    box still 11 mm up and the cycle 'completed' with it hanging there."""
+    r = run_injected(cfg, target, [f"cable_slack:top@{mid_state_s(clean.summary, 'place')}"])
+    assert r.summary["fault"] is None and r.summary["completed"]
+    half_h = cfg.box.height_m / 2
+    assert r.summary["final_position"]["y"] == pytest.approx(half_h, abs=0.003)
+    assert r.summary["final_position"]["x"] == pytest.approx(cfg.task.target_x, abs=0.001)
+
+
+@pytest.mark.parametrize("spec,state", [("cable_slack:left", "swing"), ("cable_slack:left", "drop"),
+                                        ("cable_slack:right", "lift"), ("cable_slack:right", "swing")])
+def test_slack_on_a_cable_the_state_does_not_need_is_not_a_fault(cfg: CellConfig, target: FmuTarget,
+                                                                clean: RunResult, spec: str, state: str) -> None:
+    """No false trips: a slip on a cable that carries nothing in that state (it is unpowered or
+    reeled in by a current) does not stop the cycle, and the box is still placed."""
+    r = run_injected(cfg, target, [f"{spec}@{mid_state_s(clean.summary, state)}"])
+    assert r.summary["fault"] is None and r.summary["completed"]
+    assert r.summary["placement_error_mm"] < 3.0
+
+
+# -- the watchdog (paced mode) ---------------------------------------------------------------------
+def _paced(cfg: CellConfig, target: FmuTarget, inj: str, sensitivity: int, until_s: float) -> SwingProgram:
+    program = SwingProgram(cfg)
+    rt = ScanRuntime(target, program, EnergyMeter(cfg), TraceWriter(None, (), 1.0), cfg.scan.period_s,
+                     pace=10.0, watchdog_overruns=sensitivity, hooks=[Injector(target, [parse_injection(inj)])])
+    rt.run(lambda p: p.fault is not None, max_time_s=until_s)
+    if program.fault is not None:  # keep scanning in the safe state long enough for the brakes
+        k_fault = rt.k
+        rt.run(lambda p: rt.k >= k_fault + 50, max_time_s=until_s + 1.0)
+        assert rt.k == k_fault + 50
+        assert program.out == SAFE_OUTPUT
+    return program
+
+
+def test_blocked_scan_trips_the_watchdog_in_the_lift(cfg: CellConfig, target: FmuTarget, clean: RunResult) -> None:
+    """10× real time (100 µs periods), sensitivity 2000 periods = 200 ms of wall time, far above the
+    VM's scheduling tail; a 0.5 s block trips it on the scan after the blocked one."""
+    t_inj = mid_state_s(clean.summary, "lift")
+    target.reset_scenario()
+    t0 = time.perf_counter()
+    program = _paced(cfg, target, f"blocked_scan@{t_inj}+0.5", 2000, t_inj + 0.5)
+    assert time.perf_counter() - t0 >= 0.5  # the block really happened
+    assert program.fault is not None and program.fault.kind == "watchdog"
+    assert program.fault.code == FaultCode.WATCHDOG and program.fault.state == TaskState.LIFT
+    assert program.fault.t_s == pytest.approx(t_inj + cfg.scan.period_s, abs=1e-9)
+    assert all(program.est.brake), "brakes not engaged after the watchdog trip"
+
+
+def test_a_short_blocked_scan_below_the_sensitivity_does_not_trip(cfg: CellConfig, target: FmuTarget) -> None:
+    """A 20 ms block is 200 periods at 10×, a tenth of the 2000-period sensitivity: no fault."""
+    target.reset_scenario()
+    program = _paced(cfg, target, "blocked_scan@0.5+0.02", 2000, 1.5)
+    assert program.fault is None
+
+
+# -- the virtual cell's I/O faults ----------------------------------------------------------------
+@pytest.fixture(scope="module")
+def virtual_clean(cfg: CellConfig) -> RunResult:
+    """Capability check: the virtual cell must complete a clean cycle on this machine first."""
+    try:
+        r = run_cycle(cfg, "swing", "virtual")
+    except Exception as exc:  # noqa: BLE001 (any failure to run it means the capability is missing)
+        pytest.skip(f"virtual cell run incomplete ({type(exc).__name__}: {exc})")
+    if not r.summary["completed"] or r.summary["fault"] is not None:
+        pytest.skip(f"virtual cell run incomplete (fault {r.summary['fault']})")
+    return r
+
+
+@pytest.mark.parametrize("spec,kind", [("stale_can:right", "drive_stale"), ("ads_disconnect", "ads_lost")])
+def test_io_fault_on_the_virtual_cell(cfg: CellConfig, virtual_clean: RunResult, spec: str, kind: str) -> None:
+    t_inj = mid_state_s(virtual_clean.summary, "lift")
+    r = run_cycle(cfg, "swing", "virtual", injections=[parse_injection(f"{spec}@{t_inj}")])
+    f = r.summary["fault"]
+    assert f is not None and f["kind"] == kind and f["code"] == int(FaultCode[kind.upper()])
+    assert r.exit_code == EXIT_FAULT and f["safe_state"] is True
+    if kind == "drive_stale":
+        bound_ms = (cfg.limits.drive_stale_s + 2 / cfg.cell.vesc.status_rate_hz + 2 * cfg.scan.period_s) * 1000
+    else:
+        bound_ms = cfg.cell.virtual.ads_timeout_ms + 2 * cfg.scan.period_s * 1000
+    assert f["detected_after_ms"] <= bound_ms

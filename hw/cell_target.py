@@ -6,8 +6,10 @@
 
 Time is the wall clock (`simulated_time = False`): `advance()` returns at once and the runtime
 paces the scan. `--target hw` builds it on the interfaces in config/cell.yaml
-(`CellTarget(cfg)`); `--target virtual` builds the same drivers against a `VirtualCell` started
-in-process (`CellTarget.virtual(cfg)`), so the program runs through the real protocols unchanged.
+(`CellTarget(cfg)`); `--target virtual` builds the same drivers against a `VirtualCell` whose plant
+side runs in a process of its own (`CellTarget.virtual(cfg)`, hw/virtual_cell.py), so the program
+runs through the real protocols unchanged; only the CAN bus object differs (python-can's `virtual`
+interface is process-local, so the segment is bridged over loopback UDP, hw/vesc/loopback.py).
 
 A communication fault (VESC status older than `cell.vesc.status_timeout_s` → DRIVE_STALE, CAN
 bus error → CAN_LOST, failed ADS round trip → ADS_LOST) is latched into `InputImage.io_fault`,
@@ -30,7 +32,6 @@ from plc.image import SAFE_OUTPUT, InputImage, MotorFeedback, OutputImage
 from plc.target import Target, TargetError
 
 from .ads.driver import AdsFeedback, AdsLost, TwinCatAds
-from .ads.emulator import AdsServer
 from .camera.udp import CameraReceiver
 from .vesc.driver import VescDriver
 from .virtual_cell import VirtualCell
@@ -55,15 +56,15 @@ class CellTarget(Target):
     simulated_time = False
 
     def __init__(self, cfg: CellConfig, io: CellIo | None = None, *, virtual_cell: bool = False,
-                 can_log: Path | None = None, ads_server: AdsServer | None = None,
-                 fmu_path: Path | None = None, profile: bool = False):
-        """`io` defaults to cfg.cell (hw) or its virtual_io() (virtual_cell=True). `ads_server`: an
-        already running ADS test server to use for the virtual cell (tests share one per session)."""
+                 can_log: Path | None = None, fmu_path: Path | None = None, profile: bool = False,
+                 ads_backend: str = "ams"):
+        """`io` defaults to cfg.cell (hw) or its virtual_io() (virtual_cell=True). `ads_backend`: the
+        virtual cell's ADS server ("ams": the lean one; "pyads": pyads' test server, to compare)."""
         self.cfg = cfg
         self.name = "virtual" if virtual_cell else "hw"
         self.io = io or (virtual_io(cfg.cell) if virtual_cell else cfg.cell)
         self._virtual_wanted = virtual_cell
-        self._ads_server = ads_server
+        self._ads_backend = ads_backend
         self._fmu_path = fmu_path
         self._can_log_path = can_log
         self.virtual: VirtualCell | None = None
@@ -90,12 +91,15 @@ class CellTarget(Target):
         try:
             self.camera = CameraReceiver(io.camera.bind_host, io.camera.port)
             if self._virtual_wanted:
-                self.virtual = VirtualCell(self.cfg, io, self.camera.address, self._ads_server,
-                                           self._fmu_path)
+                self.virtual = VirtualCell(self.cfg, io, self.camera.address, self._fmu_path, self._ads_backend)
                 self.virtual.start()
             if self._can_log_path is not None:
                 self._can_log = can.CanutilsLogWriter(self._can_log_path, channel=io.vesc.channel)
-            self.bus = can.Bus(interface=io.vesc.interface, channel=io.vesc.channel, bitrate=io.vesc.bitrate)
+            if self.virtual is not None:
+                # the emulated VESCs sit in the plant process: the segment is bridged over loopback
+                self.bus = self.virtual.driver_bus
+            else:
+                self.bus = can.Bus(interface=io.vesc.interface, channel=io.vesc.channel, bitrate=io.vesc.bitrate)
             self.vesc = VescDriver(self.bus, {"left": io.vesc.left, "right": io.vesc.right},
                                    io.vesc.status_timeout_s,
                                    logger=self._can_log.on_message_received if self._can_log else None)
@@ -210,8 +214,8 @@ class CellTarget(Target):
 
     def advance(self, period_s: float) -> None:
         """Wall-clock target: time passes by itself; the runtime sleeps to the next deadline."""
-        if self.virtual is not None and self.virtual.error is not None:
-            raise TargetError(f"virtual cell plant failed: {self.virtual.error}", FaultCode.PLANT)
+        if self.virtual is not None and (err := self.virtual.error) is not None:
+            raise TargetError(f"virtual cell plant failed: {err}", FaultCode.PLANT)
 
     # -- truth, counters, faults (virtual cell only for truth and injection) -------------------
     def truth_names(self) -> tuple[str, ...]:

@@ -1,8 +1,9 @@
-"""ADS driver ↔ pyads test server, and CellTarget against the virtual cell (which needs that server).
+"""ADS driver ↔ pyads' own test server (AdsTestServer + AdvancedHandler), as issue 6 asks.
 
 pyads' AdsTestServer binds TCP 48898 and pyads on Linux always connects there, so there is one
-server for all tests here; it is module-scoped so that tests elsewhere that start their own virtual
-cell (which brings its own server) find the port free again.
+server for all tests here; it is module-scoped so that tests elsewhere that start a virtual cell
+(whose plant process serves ADS with hw/ads/ams_server.py) find the port free again. The virtual
+cell's own tests are in tests/test_hw_virtual.py.
 """
 
 import time
@@ -11,10 +12,8 @@ import pytest
 
 from hw.ads.driver import AdsLost, TwinCatAds
 from hw.ads.emulator import AdsServer, TwinCatEmulator
-from hw.cell_target import CellTarget
 from plc.config import load_config
-from plc.faults import FaultCode
-from plc.image import DriveMode, MotorCommand, OutputImage
+from plc.image import DriveMode, MotorCommand
 
 
 def wait_until(cond, timeout_s=2.0):
@@ -107,94 +106,3 @@ def test_connection_loss_is_detected_and_latched(twincat):
     assert drv.lost
     with pytest.raises(AdsLost):
         drv.write(MotorCommand(), (False, False, False))
-
-
-# -- CellTarget against the virtual cell -------------------------------------------------------
-
-TOP_UP = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=150.0, brake_coil=True)  # ≈ 0.09 m/s cable
-SIDE_TAUT = MotorCommand(DriveMode.CURRENT, current_set_A=0.5, brake_coil=True)
-
-
-def scan_for(target, out, duration_s, until=None, period_s=0.001):
-    """A paced scan loop (absolute deadlines) for `duration_s` or until `until(img)`."""
-    t_end = time.monotonic() + duration_s
-    nxt = time.monotonic()
-    img = None
-    while time.monotonic() < t_end:
-        img = target.read()
-        if until is not None and until(img):
-            return img
-        target.write(out)
-        target.advance(period_s)
-        nxt += period_s
-        remaining = nxt - time.monotonic()
-        if remaining > 0:
-            time.sleep(remaining)
-    return img
-
-
-@pytest.fixture
-def cell(ads_server, cfg, tmp_path):
-    target = CellTarget.virtual(cfg, ads_server=ads_server, can_log=tmp_path / "cell.log", profile=True)
-    target.start()
-    yield target
-    target.close()
-
-
-def test_closed_loop_top_velocity_lifts_the_box(cell, tmp_path):
-    y0 = cell.truth()["truth.y"]
-    img0 = cell.read()
-    assert img0.io_fault == 0 and img0.top.brake_engaged
-    img = scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 0.5)
-    assert img.io_fault == 0
-    assert cell.truth()["truth.y"] - y0 > 0.01  # the box rose (ground truth of the plant)
-    assert img.top.speed_rad_s > 50.0 and not img.top.brake_engaged
-    assert img.camera_y_m > img0.camera_y_m
-    io = cell.io_counters()
-    assert io["can_tx"] >= 2 * 400 and io["can_rx"] > 100 and io["ads_round_trips"] > 800
-    assert 40 <= io["camera_frames"] <= 120  # 150 Hz for 0.5 s
-    cell.close()
-    log = (tmp_path / "cell.log").read_text().splitlines()
-    assert sum(line.endswith(" T") for line in log) == io["can_tx"] + 2  # + SET_CURRENT 0 ×2 on close
-    assert any(line.endswith(" R") for line in log)
-
-
-def test_vesc_status_loss_is_drive_stale_and_safe(cell, cfg):
-    scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 0.1)
-    virtual = cell.virtual
-    assert cell.inject("vesc_status_loss", "left", True)
-    t0 = time.monotonic()
-    img = scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 1.0,
-                   until=lambda i: i.io_fault != 0)
-    detected_after = time.monotonic() - t0
-    assert img.io_fault == FaultCode.DRIVE_STALE and img.left.fault
-    assert detected_after < cfg.cell.vesc.status_timeout_s + 0.1  # never assert on the VM's tail
-    # the target now writes the safe outputs whatever it is asked: drives off, coils off, brakes hold
-    img = scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 1.0,
-                   until=lambda i: i.top.brake_engaged and i.left.brake_engaged and i.right.brake_engaged)
-    assert img.top.brake_engaged and img.left.brake_engaged and img.right.brake_engaged
-    assert virtual.vescs["right"].poll_commands(virtual.steps * virtual.period_s).mode == DriveMode.DISABLED
-
-
-def test_ads_loss_is_ads_lost_and_the_plc_watchdog_trips(cell):
-    scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 0.1)
-    virtual = cell.virtual
-    assert cell.inject("ads_loss", None, True)
-    img = scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 1.0,
-                   until=lambda i: i.io_fault != 0)
-    assert img.io_fault == FaultCode.ADS_LOST
-    assert wait_until(lambda: virtual.plc.tripped, 1.0)  # no heartbeat → drive off, coils off
-    scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 0.05)
-    t = virtual.steps * virtual.period_s
-    assert virtual.vescs["left"].poll_commands(t).mode == DriveMode.DISABLED  # SET_CURRENT 0 from the scan
-
-
-def test_close_leaves_the_cell_safe(cell):
-    scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 0.1)
-    virtual = cell.virtual
-    cell.close()
-    for emu in virtual.vescs.values():
-        assert emu._last_cmd is not None and emu._last_cmd.value == 0.0  # SET_CURRENT 0 was the last word
-    names = virtual.plc.names
-    for var in (names.enable, names.coil_top, names.coil_left, names.coil_right):
-        assert not virtual.plc._get(var)  # drive disabled, coils off: the normally-on brakes hold

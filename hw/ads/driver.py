@@ -5,8 +5,10 @@ reeling the cable in (the PLC program does the NC/drive scaling and sign), named
 config/cell.yaml `cell.ads.variables`. Per scan there is exactly one ADS sum read (all feedback:
 position, velocity, current, voltage, power, drive error, watchdog state, three brake feedback
 inputs) and one ADS sum write (enable, mode, velocity and current setpoints, the three brake coil
-outputs and a heartbeat counter the PLC's watchdog checks). Symbol information is fetched once
-in `open()`, so scans cost one round trip each.
+outputs and a heartbeat counter the PLC's watchdog checks). Symbol information is fetched by name
+once in `open()` (pyads' adsGetSymbolInfo), so scans cost one round trip each; the two sum requests
+are the ones pyads' read_list_by_name/write_list_by_name send, built once and sent through pyads'
+AdsLib call (`_SumRequest`), because rebuilding them per call costs a tenth of a 1 ms scan.
 
 A failed round trip (timeout or a dropped connection) latches `lost`: the driver stops talking
 (no 20 ms timeout per scan) and reports ADS_LOST. The PLC's own watchdog then disables the drive
@@ -15,9 +17,15 @@ and drops the coils, so the normally-on brakes hold without us.
 
 from __future__ import annotations
 
+import ctypes
+import struct
 from dataclasses import dataclass
 
 import pyads
+from pyads import constants, structs
+from pyads.errorcodes import ERROR_CODES
+from pyads.pyads_ex import _adsDLL as _ads_dll
+from pyads.pyads_ex import adsGetSymbolInfo
 
 from plc.config import AdsLink
 from plc.image import DriveMode, MotorCommand
@@ -41,6 +49,70 @@ class AdsLost(RuntimeError):
     """The ADS link to the TwinCAT runtime failed (latched)."""
 
 
+# struct codes of the scalar ADS types the cell's variables may have (the PLC decides; we follow
+# its symbol information, so e.g. an nTopMode declared DINT still works)
+_ADST_CODES = {
+    constants.ADST_BIT: "?", constants.ADST_INT8: "b", constants.ADST_UINT8: "B",
+    constants.ADST_INT16: "h", constants.ADST_UINT16: "H", constants.ADST_INT32: "i",
+    constants.ADST_UINT32: "I", constants.ADST_INT64: "q", constants.ADST_UINT64: "Q",
+    constants.ADST_REAL32: "f", constants.ADST_REAL64: "d",
+}
+
+
+class _SumRequest:
+    """One preallocated ADS sum request (SUMUP_READ or SUMUP_WRITE) over fixed symbols.
+
+    pyads' read_list_by_name/write_list_by_name send exactly these requests but rebuild every ctypes
+    buffer, dict and error table lookup per call (≈ 45 µs each here, a tenth of the scan); this
+    sends the same bytes from buffers built once, through the same AdsLib call."""
+
+    def __init__(self, group: int, infos: list[structs.SAdsSymbolEntry], names: list[str]):
+        n = len(infos)
+        codes = []
+        for name, info in zip(names, infos, strict=True):
+            code = _ADST_CODES.get(info.dataType)
+            if code is None or struct.calcsize("<" + code) != info.size:
+                raise AdsLost(f"{name}: unsupported ADS type {info.dataType} ({info.symbol_type}, "
+                              f"{info.size} bytes)")
+            codes.append(code)
+        self.group, self.n = group, n
+        self.data = struct.Struct("<" + "".join(codes))
+        self.results = struct.Struct(f"<{n}I")
+        header = struct.pack("<" + "III" * n, *(v for i in infos for v in (i.iGroup, i.iOffs, i.size)))
+        if group == constants.ADSIGRP_SUMUP_READ:
+            self.wbuf = bytearray(header)
+            self.rbuf = bytearray(4 * n + self.data.size)
+        else:
+            self.wbuf = bytearray(header) + bytearray(self.data.size)
+            self.rbuf = bytearray(4 * n)
+        self._w = (ctypes.c_ubyte * len(self.wbuf)).from_buffer(self.wbuf)
+        self._r = (ctypes.c_ubyte * len(self.rbuf)).from_buffer(self.rbuf)
+        self._header_len = len(header)
+        self._nread = ctypes.c_ulong()
+
+    def __call__(self, dll, port: int, addr: ctypes.pointer) -> str | None:
+        """One round trip; None when every sub-request succeeded, else the first error's text."""
+        err = dll.AdsSyncReadWriteReqEx2(port, addr, ctypes.c_ulong(self.group), ctypes.c_ulong(self.n),
+                                         ctypes.c_ulong(len(self.rbuf)), ctypes.byref(self._r),
+                                         ctypes.c_ulong(len(self.wbuf)), ctypes.byref(self._w),
+                                         ctypes.byref(self._nread))
+        if err:
+            raise pyads.ADSError(err)
+        if self._nread.value != len(self.rbuf):
+            return f"short sum response ({self._nread.value} of {len(self.rbuf)} bytes)"
+        results = self.results.unpack_from(self.rbuf, 0)
+        if any(results):
+            code = next(r for r in results if r)
+            return f"ADS error {code}: {ERROR_CODES.get(code, 'unknown')}"
+        return None
+
+    def values(self) -> tuple:
+        return self.data.unpack_from(self.rbuf, 4 * self.n)
+
+    def pack(self, *values) -> None:
+        self.data.pack_into(self.wbuf, self._header_len, *values)
+
+
 class TwinCatAds:
     def __init__(self, link: AdsLink):
         self.link = link
@@ -48,65 +120,74 @@ class TwinCatAds:
         self.read_names = [v.position, v.velocity, v.current, v.voltage, v.power, v.drive_error,
                            v.watchdog_tripped, v.brake_engaged_top, v.brake_engaged_left,
                            v.brake_engaged_right]
+        self.write_names = [v.enable, v.mode, v.velocity_set, v.current_set, v.coil_top, v.coil_left,
+                            v.coil_right, v.heartbeat]
         self._v = v
         self._conn: pyads.Connection | None = None
+        self._sum_read: _SumRequest | None = None
+        self._sum_write: _SumRequest | None = None
+        self._port = 0  # pyads' local AMS port of the open connection
+        self._addr = None
         self._heartbeat = 0
         self.round_trips = 0
         self.lost = False
         self.error = ""
 
     def open(self) -> None:
-        """Connect, fetch symbol info for every variable once, and write the safe outputs."""
+        """Connect, fetch symbol info for every variable once (one round trip each), build the two
+        sum requests, and write the safe outputs."""
         conn = pyads.Connection(self.link.ams_net_id, self.link.port, self.link.ip_address)
         conn.open()
         conn.set_timeout(self.link.timeout_ms)
         self._conn = conn
         self.lost = False
         try:
+            # pyads keeps the AMS port and address it opened privately; the raw sum requests need them
+            port, adr = conn._port, conn._adr
+            infos = {}
+            for name in (*self.read_names, *self.write_names):
+                infos[name] = self._round_trip(lambda _c, n=name: adsGetSymbolInfo(port, adr, n))
+            self._sum_read = _SumRequest(constants.ADSIGRP_SUMUP_READ, [infos[n] for n in self.read_names],
+                                         self.read_names)
+            self._sum_write = _SumRequest(constants.ADSIGRP_SUMUP_WRITE, [infos[n] for n in self.write_names],
+                                          self.write_names)
+            self._port = port
+            self._addr = ctypes.pointer(adr.amsAddrStruct())
             self.read()
             self.write(MotorCommand(), (False, False, False))
+        except pyads.ADSError as exc:
+            self.close()
+            raise AdsLost(str(exc)) from exc
         except AdsLost:
             self.close()
             raise
-        # symbol look-ups are one round trip per variable, done once here
-        self.round_trips += len(self.read_names) + len(self._write_values(MotorCommand(), (False,) * 3))
 
     def read(self) -> AdsFeedback:
-        """One sum read (read_list_by_name) of all feedback variables."""
-        r = self._round_trip(lambda c: c.read_list_by_name(self.read_names))
-        vals = [r[n] for n in self.read_names]
-        for name, val in zip(self.read_names, vals, strict=True):
-            if isinstance(val, str):  # pyads puts the per-variable ADS error text in place of a value
-                self._fail(f"reading {name}: {val}")
+        """One sum read (ADSIGRP_SUMUP_READ) of all feedback variables."""
+        req = self._sum_read
+        self._check(self._round_trip(lambda _c: req(_ads_dll, self._port, self._addr)), "reading")
+        vals = req.values()
         return AdsFeedback(float(vals[0]), float(vals[1]), float(vals[2]), float(vals[3]), float(vals[4]),
                            bool(vals[5]), bool(vals[6]), (bool(vals[7]), bool(vals[8]), bool(vals[9])))
 
-    def _write_values(self, top: MotorCommand, coils: tuple[bool, bool, bool]) -> dict:
-        v = self._v
-        enabled = top.mode != DriveMode.DISABLED
-        return {
-            v.enable: enabled,
-            v.mode: int(top.mode),
-            v.velocity_set: float(top.speed_set_rad_s) if top.mode == DriveMode.VELOCITY else 0.0,
-            v.current_set: float(top.current_set_A) if top.mode == DriveMode.CURRENT else 0.0,
-            v.coil_top: bool(coils[0]),
-            v.coil_left: bool(coils[1]),
-            v.coil_right: bool(coils[2]),
-            v.heartbeat: self._heartbeat,
-        }
-
     def write(self, top: MotorCommand, coils: tuple[bool, bool, bool]) -> None:
-        """One sum write (write_list_by_name): setpoints, coils and the watchdog heartbeat."""
+        """One sum write (ADSIGRP_SUMUP_WRITE): setpoints, coils and the watchdog heartbeat."""
         self._heartbeat = (self._heartbeat + 1) & 0xFFFFFFFF  # UDINT; the PLC only checks for change
-        values = self._write_values(top, coils)
-        res = self._round_trip(lambda c: c.write_list_by_name(values))
-        for name, status in res.items():
-            if status != "no error":
-                self._fail(f"writing {name}: {status}")
+        mode = top.mode
+        req = self._sum_write
+        req.pack(mode != DriveMode.DISABLED, int(mode),
+                 float(top.speed_set_rad_s) if mode == DriveMode.VELOCITY else 0.0,
+                 float(top.current_set_A) if mode == DriveMode.CURRENT else 0.0,
+                 bool(coils[0]), bool(coils[1]), bool(coils[2]), self._heartbeat)
+        self._check(self._round_trip(lambda _c: req(_ads_dll, self._port, self._addr)), "writing")
+
+    def _check(self, problem: str | None, what: str) -> None:
+        if problem is not None:
+            self._fail(f"{what}: {problem}")
 
     def safe(self) -> None:
         """Best effort: drive disabled, coils off. The PLC watchdog covers us if this fails."""
-        if self._conn is None or self.lost:
+        if self._conn is None or self.lost or self._sum_write is None:
             return
         try:
             self.write(MotorCommand(), (False, False, False))

@@ -2,11 +2,13 @@
 
 `AdsServer` owns a `pyads.testserver.AdsTestServer` with an `AdvancedHandler` (by-name and sum
 read/write work there). It binds TCP 48898 (the ADS port; pyads on Linux connects there), so there
-can be one per process: tests share one through a session-scoped fixture, the virtual cell makes
-its own otherwise.
+can be one per host: the ADS driver's tests share one through a module-scoped fixture.
+`ams_server.AmsServer` is the lean server the virtual cell runs in its plant process (pyads' server
+is too slow for a 1 ms scan, see there); both offer the same variable store (`lock`,
+`reset_variables`, `add_variable`), so one `TwinCatEmulator` serves either.
 
 `TwinCatEmulator` is what the PLC program would do each cycle, run from the virtual cell's plant
-thread: read the command variables, apply the watchdog, hand the drive/coil command to the plant,
+loop: read the command variables, apply the watchdog, hand the drive/coil command to the plant,
 and write the feedback variables. A lock shared with the handler keeps a sum read or sum write
 from interleaving with a plant step, so each round trip sees one consistent PLC cycle, as
 TwinCAT's sum commands do.
@@ -27,7 +29,7 @@ from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 from plc.config import AdsVariables
 from plc.image import DriveMode, MotorCommand
 
-ADS_TCP_PORT = 48898
+from .ams_server import ADS_TCP_PORT, AmsServer, AmsVariable
 
 
 class _LockedHandler(AdvancedHandler):
@@ -48,7 +50,21 @@ class AdsServer:
     def __init__(self, host: str = "127.0.0.1"):
         self.host = host
         self.handler = _LockedHandler()
+        self.lock = self.handler.lock  # the emulated PLC vs the server's client threads
         self._server: AdsTestServer | None = None
+
+    @property
+    def requests(self) -> int:
+        return self.handler.requests
+
+    # the variable store (same surface as ams_server.AmsServer, so TwinCatEmulator serves either)
+    def reset_variables(self) -> None:
+        self.handler.reset()
+
+    def add_variable(self, name: str, value: bytes, ads_type: int, symbol_type: str) -> PLCVariable:
+        var = PLCVariable(name, value, ads_type, symbol_type)
+        self.handler.add_variable(var)
+        return var
 
     def start(self, timeout_s: float = 5.0) -> None:
         self._server = AdsTestServer(handler=self.handler, ip_address=self.host, port=ADS_TCP_PORT,
@@ -88,7 +104,7 @@ _BOOL, _INT, _UDINT, _LREAL = ("BOOL", constants.ADST_BIT, "<?"), ("INT", consta
 class TwinCatEmulator:
     """The emulated PLC: command → plant with a heartbeat watchdog, plant → feedback variables."""
 
-    def __init__(self, server: AdsServer, names: AdsVariables, watchdog_s: float):
+    def __init__(self, server: AdsServer | AmsServer, names: AdsVariables, watchdog_s: float):
         self.server = server
         self.names = names
         self.watchdog_s = watchdog_s
@@ -105,18 +121,15 @@ class TwinCatEmulator:
             n.drive_error: _BOOL, n.watchdog_tripped: _BOOL, n.brake_engaged_top: _BOOL,
             n.brake_engaged_left: _BOOL, n.brake_engaged_right: _BOOL,
         }
-        self._vars: dict[str, PLCVariable] = {}
+        self._vars: dict[str, PLCVariable | AmsVariable] = {}  # both hold the raw bytes in .value
 
     def install(self) -> None:
         """(Re)create the PLC's variables in the server, all zero (drive off, coils off)."""
-        h = self.server.handler
-        with h.lock:
-            h.reset()
-            self._vars = {}
-            for name, (symtype, adst, fmt) in self._types.items():
-                var = PLCVariable(name, struct.pack(fmt, 0), adst, symtype)
-                h.add_variable(var)
-                self._vars[name] = var
+        srv = self.server
+        with srv.lock:
+            srv.reset_variables()
+            self._vars = {name: srv.add_variable(name, struct.pack(fmt, 0), adst, symtype)
+                          for name, (symtype, adst, fmt) in self._types.items()}
         self.tripped = False
         self._armed = False
         self._hb = self._vars[self.names.heartbeat].value  # the initial 0 is not a heartbeat
@@ -131,7 +144,7 @@ class TwinCatEmulator:
     def commands(self, t_s: float) -> tuple[MotorCommand, tuple[bool, bool, bool]]:
         """The PLC cycle's input side at plant time `t_s`: top drive command and the three coils."""
         n = self.names
-        with self.server.handler.lock:
+        with self.server.lock:
             hb = self._vars[n.heartbeat].value
             enable = bool(self._get(n.enable))
             mode, v_set, i_set = self._get(n.mode), self._get(n.velocity_set), self._get(n.current_set)
@@ -140,7 +153,11 @@ class TwinCatEmulator:
             self._hb, self._t_hb = hb, t_s
             self._armed = True
         fresh = t_s - self._t_hb <= self.watchdog_s
-        if self._armed and not fresh:
+        live = enable or any(coils)
+        if self._armed and not fresh and live:
+            # only live outputs need guarding: with the drive off and the coils dropped the cell is
+            # already safe, so a master that pauses between connecting and its first scan (start-up)
+            # is not latched out
             self.tripped = True
         elif self.tripped and fresh and not enable:
             self.tripped = False  # re-armed only by a live master that commands the drive off first
@@ -153,16 +170,17 @@ class TwinCatEmulator:
         return MotorCommand(dmode, current_set_A=i_set, speed_set_rad_s=v_set), coils
 
     def publish(self, angle_rad: float, speed_rad_s: float, current_A: float, voltage_V: float,
-                brakes: tuple[bool, bool, bool]) -> None:
-        """The PLC cycle's output side: feedback variables from the plant (power = V·I, as the PLC
-        computes it from the drive's process data)."""
+                brakes: tuple[bool, bool, bool], power_W: float | None = None) -> None:
+        """The PLC cycle's output side: feedback variables from the plant. `power_W`: what the
+        AX5203 draws from its DC link (the PLC's calculation from the drive's DC-link voltage and
+        current); without it the motor's V·I."""
         n = self.names
-        with self.server.handler.lock:
+        with self.server.lock:
             self._set(n.position, angle_rad)
             self._set(n.velocity, speed_rad_s)
             self._set(n.current, current_A)
             self._set(n.voltage, voltage_V)
-            self._set(n.power, voltage_V * current_A)
+            self._set(n.power, voltage_V * current_A if power_W is None else power_W)
             self._set(n.drive_error, self.drive_error)
             self._set(n.watchdog_tripped, self.tripped)
             self._set(n.brake_engaged_top, brakes[0])

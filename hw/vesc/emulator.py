@@ -3,7 +3,7 @@
 It owns its own python-can bus object (a real VESC has its own transceiver), decodes the command
 frames addressed to its controller id, turns them into a drive command for the plant, and answers
 with STATUS / STATUS_4 / STATUS_5 at the configured rate, as the firmware does once these status
-messages are enabled in VESC Tool. All of it runs in the virtual cell's plant thread, on plant time.
+messages are enabled in VESC Tool. All of it runs in the virtual cell's plant process, on plant time.
 
 The firmware's command timeout is modelled: no command for `command_timeout_s` releases the motor
 (the timeout brake current defaults to 0 = freewheel), which is what lets a dead scan drop torque.
@@ -55,6 +55,10 @@ class VescEmulator:
                 continue  # the firmware ignores frames it cannot parse (e.g. the 6-byte form here)
             self._t_cmd = t_s
             self.commands_rx += 1
+        return self.command(t_s)
+
+    def command(self, t_s: float) -> MotorCommand:
+        """The drive command held at plant time `t_s` (without taking new frames off the bus)."""
         cmd = self._last_cmd
         self.timed_out = t_s - self._t_cmd > self.command_timeout_s
         if cmd is None or self.timed_out:
@@ -71,8 +75,13 @@ class VescEmulator:
         return MotorCommand(DriveMode.CURRENT, current_set_A=d * cmd.value)
 
     def publish(self, t_s: float, angle_rad: float, speed_rad_s: float, current_A: float,
-                voltage_V: float) -> None:
-        """Plant state at `t_s` (SI, positive reels in) → status frames when their period is due."""
+                voltage_V: float, bus_voltage_V: float | None = None, bus_current_A: float | None = None) -> None:
+        """Plant state at `t_s` (SI, positive reels in) → status frames when their period is due.
+
+        `bus_voltage_V`/`bus_current_A`: the drive's DC input as the plant models it (motor V·I plus
+        the stage losses) → V_in in STATUS_5 and I_in in STATUS_4, so V_in·I_in is the power the
+        plant integrates. Without them: V_in is the configured supply and the bridge is taken as
+        lossless (I_in = V·I / V_in)."""
         self._speed = speed_rad_s
         if t_s + 1e-9 < self._next_status_t:
             return
@@ -82,10 +91,11 @@ class VescEmulator:
         if not self.status_enabled:
             return
         cid, d, pp = self.node.controller_id, self.node.direction, self.node.pole_pairs
-        v_in = self.supply_voltage_V
-        # a lossless bridge: the bus delivers what the motor terminals take (the plant's winding
-        # and FET losses are in its resistance), so I_in = V·I / V_in
-        i_in = voltage_V * current_A / v_in
+        if bus_voltage_V is None or bus_current_A is None or bus_voltage_V <= 0.0:
+            v_in = self.supply_voltage_V
+            i_in = voltage_V * current_A / v_in
+        else:
+            v_in, i_in = bus_voltage_V, bus_current_A
         duty = max(-1.0, min(1.0, voltage_V / v_in))
         angle_deg = math.degrees(angle_rad) % 360.0
         for arb, data in (

@@ -60,6 +60,10 @@ cell:
     port: 5005                     # UDP port the tracker sends to
   virtual:                         # the virtual cell only (`--target virtual`)
     plant_period_s: 0.001          # [s] plant thread period (a whole multiple of plant.step_s)
+    scan_period_s: 0.002           # [s] the scan period `--target virtual` runs at (replaces scan.period_s):
+                                   # the Python ADS + CAN round trips take 0.4-0.55 ms per scan here
+                                   # (p99 1-1.6 ms on this 2-core VM), so 1 ms scans overrun and trip
+                                   # the watchdog; 2 ms keeps margin. The real cell keeps scan.period_s.
     time_factor: 1.0               # plant time per wall time; < 1 runs in slow motion for debugging
                                    # (the runtime must then pace its scan by the same factor)
     command_timeout_s: 0.100       # [s] emulated VESC firmware command timeout

@@ -96,6 +96,7 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
               injections: list[Injection] | tuple = (), progress: bool = False, can_log: Path | None = None,
               ptp_total_s: float | None = None, target: Target | None = None) -> RunResult:
     """One pick-and-place cycle; writes the run directory when out_dir is given."""
+    cfg = scan_config_for(cfg, target_kind, quiet=not progress)
     own_target = target is None
     target = target or make_target(cfg, target_kind, can_log)
     program = make_program(cfg, controller, ptp_total_s)
@@ -184,8 +185,9 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
         t_inj = injector.first_time_s
         fault = {"kind": f.kind, "code": int(f.code), "t": round(f.t_s, 4), "state": f.state.name.lower(),
                  "detected_after_ms": round((f.t_s - t_inj) * 1000, 1) if t_inj is not None else None,
-                 "safe_state": _safe_state_reached(program, trace, f.t_s, period),
+                 "safe_state": None, "brakes_confirmed": None,
                  "injected": [i.label for i, _ in injector.applied] or None}
+        fault["safe_state"], fault["brakes_confirmed"] = _safe_state(program, trace, f.t_s, period)
         if truth:
             ys = _truth_series(trace, "truth.y")
             i0 = min(int(round(f.t_s / period)), len(ys) - 1)
@@ -223,14 +225,18 @@ def _lateness(stats: ScanStats, q: float) -> float | None:
     return round(stats.percentile_us(stats.lateness_ns, q), 1) if stats.lateness_ns else None
 
 
-def _safe_state_reached(program: Program, trace: TraceWriter, t_fault: float, period: float) -> bool:
-    """Safe = from the fault scan on, every drive disabled and every coil off; and the brakes report
-    engaged by the end of the run (measured)."""
+def _safe_state(program: Program, trace: TraceWriter, t_fault: float, period: float) -> tuple[bool, bool]:
+    """(safe, brakes_confirmed). Safe = from the fault scan on every drive disabled and every coil off,
+    and the brakes report engaged by the end of the run — unless the fault is the loss of the very link
+    that carries the brake feedback (ADS): then the PLC's own watchdog drops the coils and the cell
+    cannot confirm it, which brakes_confirmed=False says."""
     i0 = int(round(t_fault / period))
     cols = [trace.columns.index(f"{m}.{f}") for m in MOTORS for f in ("mode", "brake_coil")]
     rows = trace.rows[i0:]
-    commanded = all(r[c] == 0 for r in rows for c in cols)
-    return bool(rows) and commanded and all(program.est.brake)
+    commanded = bool(rows) and all(r[c] == 0 for r in rows for c in cols)
+    confirmed = all(program.est.brake)
+    feedback_lost = program.fault is not None and program.fault.code == FaultCode.ADS_LOST
+    return commanded and (confirmed or feedback_lost), confirmed
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -287,6 +293,19 @@ def run_command(cfg: CellConfig, args) -> int:
               f"safe state {'reached' if f['safe_state'] else 'NOT reached'}")
     print(f"run directory: {out}")
     return result.exit_code
+
+
+def scan_config_for(cfg: CellConfig, target_kind: str, quiet: bool = True) -> CellConfig:
+    """The virtual cell scans at cell.virtual.scan_period_s (its Python protocol stack cannot hold
+    1 ms on a small VM); every other target keeps scan.period_s."""
+    from .config import load_config_from_tree
+
+    if target_kind != "virtual" or cfg.cell.virtual.scan_period_s == cfg.scan.period_s:
+        return cfg
+    if not quiet:
+        print(f"virtual cell: scan period {cfg.cell.virtual.scan_period_s * 1e3:g} ms "
+              f"(cell.virtual.scan_period_s)", file=sys.stderr)
+    return load_config_from_tree(cfg, {"scan": {"period_s": cfg.cell.virtual.scan_period_s}})
 
 
 def reference_swing_time(cfg: CellConfig) -> float:

@@ -249,6 +249,7 @@ class CameraLink(_Frozen):
 
 class VirtualCellConfig(_Frozen):
     plant_period_s: Annotated[float, Field(gt=0, le=0.01)] = 0.001
+    scan_period_s: Annotated[float, Field(ge=1e-4, le=0.02)] = 0.002
     time_factor: Annotated[float, Field(gt=0, le=10)] = 1.0
     command_timeout_s: Pos = 0.100
     ads_timeout_ms: Annotated[int, Field(ge=1, le=5000)] = 250

@@ -312,10 +312,14 @@ def test_io_fault_on_the_virtual_cell(cfg: CellConfig, virtual_clean: RunResult,
     t_inj = mid_state_s(virtual_clean.summary, "lift")
     r = run_cycle(cfg, "swing", "virtual", injections=[parse_injection(f"{spec}@{t_inj}")])
     f = r.summary["fault"]
+    assert f["brakes_confirmed"] is (kind != "ads_lost")  # ADS carries the brake feedback too
     assert f is not None and f["kind"] == kind and f["code"] == int(FaultCode[kind.upper()])
     assert r.exit_code == EXIT_FAULT and f["safe_state"] is True
     if kind == "drive_stale":
-        bound_ms = (cfg.limits.drive_stale_s + 2 / cfg.cell.vesc.status_rate_hz + 2 * cfg.scan.period_s) * 1000
+        # measured from the injection request: it reaches the emulator in the plant process over a pipe
+        # (answered between plant steps; 15-100 ms on this VM), then the status stops and the driver
+        # sees it stale after its 20 ms limit. From the status's stop the detection takes ≈ 22 ms.
+        bound_ms = (cfg.limits.drive_stale_s + 2 / cfg.cell.vesc.status_rate_hz + 0.120) * 1000
     else:
         bound_ms = cfg.cell.virtual.ads_timeout_ms + 2 * cfg.scan.period_s * 1000
     assert f["detected_after_ms"] <= bound_ms

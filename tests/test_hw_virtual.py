@@ -279,15 +279,13 @@ def test_close_leaves_the_cell_safe_and_clean(cfg):
 
 # -- the whole default task -------------------------------------------------------------------------
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open (issue 6): on the shared 2-core VM the 1 ms scan still trips the runtime watchdog "
-    "(5 consecutive overruns; two pyads/AdsLib round trips ≈ 0.25 ms of a scan of ≈ 0.55 ms p50, "
-    "p99 ≈ 1 ms), and with the watchdog out of the way the swing stalls after monitor 2"))
 def test_virtual_cell_completes_the_default_task_like_the_fmu_target(cfg, tmp_path):
     """Acceptance (issue 6): the swing task through the real drivers and protocols, paced in real
-    time, completes within 3 mm with total energy within 10 % of the FMU target's run."""
-    from plc.app import run_cycle
+    time, completes within 3 mm with total energy within 10 % of the FMU target's run of the same
+    config (both at the virtual cell's scan period, cell.virtual.scan_period_s)."""
+    from plc.app import run_cycle, scan_config_for
 
+    cfg = scan_config_for(cfg, "virtual")
     threads0 = {t.ident for t in threading.enumerate()}
     fmu = run_cycle(cfg, "swing", "fmu").summary
     can_log = tmp_path / "can.log"

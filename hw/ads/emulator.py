@@ -161,8 +161,12 @@ class TwinCatEmulator:
             self.tripped = True
         elif self.tripped and fresh and not enable:
             self.tripped = False  # re-armed only by a live master that commands the drive off first
-        if self.tripped or not fresh or not enable or self.drive_error:
-            return MotorCommand(), (False, False, False)
+        if self.tripped or not fresh:
+            return MotorCommand(), (False, False, False)  # watchdog: drive off and every coil dropped
+        # the top drive's enable and error gate the top drive only; the coils are the master's to set
+        # (in the swing the top is off and braked while the side brakes must stay released)
+        if not enable or self.drive_error:
+            return MotorCommand(), coils
         try:
             dmode = DriveMode(mode)
         except ValueError:

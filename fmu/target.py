@@ -200,6 +200,12 @@ class FmuTarget(Target):
         self._fetch()
 
     # -- truth, counters, faults ---------------------------------------------------------------
+    def bus(self) -> tuple[float, float, float, float, float, float]:
+        """Each drive's DC bus (voltage, current) from the last step, top/left/right: what the
+        virtual cell's device emulators report as the drives' own telemetry."""
+        r = self._out_real
+        return (r[4], r[5], r[10], r[11], r[16], r[17])
+
     def truth_names(self) -> tuple[str, ...]:
         return TRUTH_REAL + TRUTH_BOOL
 

@@ -277,7 +277,6 @@ class PlantSide:
         self.link: LoopbackCanBus | None = None
         self.gateway: CanGateway | None = None
         self._buses: list[can.BusABC] = []
-        self._bus_index: tuple[int, ...] = ()
         self.steps = 0
         self.late_steps = 0
         self._failed = False
@@ -290,7 +289,6 @@ class PlantSide:
     def start(self, can_peer: tuple[str, int]) -> tuple[str, int]:
         self.plant = FmuTarget(self.cfg, self._fmu_path)
         self.plant.start()
-        self._bus_index = _bus_indices(self.plant)
         v = self.io.vesc
         hub = can.Bus(interface="virtual", channel=v.channel, receive_own_messages=False)
         self._buses.append(hub)
@@ -413,7 +411,7 @@ class PlantSide:
             right=_with_coil(right, coils[2])))
         plant.advance(self.period_s)
         img = plant.read()
-        bus = _bus_values(plant, self._bus_index)
+        bus = plant.bus()  # the drives' DC bus telemetry, from the same fetch as read()
         t_after = t + self.period_s
         brakes = (img.top.brake_engaged, img.left.brake_engaged, img.right.brake_engaged)
         plc.publish(img.top.angle_rad, img.top.speed_rad_s, img.top.current_A, img.top.voltage_V, brakes,
@@ -421,7 +419,7 @@ class PlantSide:
         for j, name in ((1, "left"), (2, "right")):
             fb = img.motor(name)
             self.vescs[name].publish(t_dev, fb.angle_rad, fb.speed_rad_s, fb.current_A, fb.voltage_V,
-                                     bus[2 * j] if bus else None, bus[2 * j + 1] if bus else None)
+                                     bus[2 * j], bus[2 * j + 1])
         self.gateway.to_link()
         if img.camera_frame != self._cam_frame:
             self._cam_frame = img.camera_frame
@@ -473,24 +471,3 @@ def _percentile_us(data, q: float) -> float | None:
 
 def _with_coil(cmd: MotorCommand, coil: bool) -> MotorCommand:
     return MotorCommand(cmd.mode, cmd.current_set_A, cmd.speed_set_rad_s, coil)
-
-
-def _bus_indices(plant: FmuTarget) -> tuple[int, ...]:
-    """Where the plant's per-motor DC bus voltage/current sit among the FMU target's fetched reals
-    (top V, top I, left V, left I, right V, right I); () for a plant without them."""
-    from fmu import target as fmu_target
-
-    names = getattr(fmu_target, "_OUT_REAL", ())
-    wanted = [f"{m}.{q}" for m in MOTORS for q in ("bus_voltage", "bus_current")]
-    if not all(w in names for w in wanted):
-        return ()
-    return tuple(names.index(w) for w in wanted)
-
-
-def _bus_values(plant: FmuTarget, index: tuple[int, ...]) -> tuple[float, ...]:
-    # FmuTarget fetches every output once per step; read the bus values from that same fetch
-    # (no second FMU call, and consistent with read()). FmuTarget has no public accessor for them.
-    if not index:
-        return ()
-    r = plant._out_real
-    return tuple(r[i] for i in index)

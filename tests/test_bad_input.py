@@ -16,12 +16,13 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import yaml
 from pymodbus.client import ModbusTcpClient
+from waiting import wait_for
 
 from plc.app import write_json_atomic
 from plc.cli import main
@@ -32,17 +33,6 @@ from plc.line.registers import IR_COUNT, CellStatus, encode_status
 
 REPO = Path(__file__).resolve().parent.parent
 UNIT = 1  # config/line.yaml device_id
-
-
-def wait_for(predicate: Callable[[], object], timeout_s: float, what: str) -> object:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.01)
 
 
 # -- config ------------------------------------------------------------------------------------------

@@ -16,15 +16,6 @@ from plc.config import load_config
 from plc.image import DriveMode, MotorCommand
 
 
-def wait_until(cond, timeout_s=2.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.0005)
-    return False
-
-
 @pytest.fixture(scope="module")
 def ads_server():
     srv = AdsServer()

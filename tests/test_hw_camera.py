@@ -1,19 +1,10 @@
 """Camera UDP datagrams: format, loopback round trip, frame age, reordering."""
 
-import time
 
 import pytest
+from waiting import wait_until
 
 from hw.camera.udp import DATAGRAM_BYTES, CameraEmulator, CameraReceiver, decode_frame, encode_frame
-
-
-def wait_until(cond, timeout_s=2.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.0005)
-    return False
 
 
 @pytest.fixture

@@ -6,6 +6,7 @@ import uuid
 
 import can
 import pytest
+from waiting import wait_until
 
 from hw.vesc import codec
 from hw.vesc.driver import VescDriver
@@ -17,17 +18,6 @@ from plc.image import DriveMode, MotorCommand
 LEFT = VescNode(controller_id=11, pole_pairs=7, direction=1)
 RIGHT = VescNode(controller_id=12, pole_pairs=7, direction=-1)
 TIMEOUT_S = 0.02
-
-
-def wait_until(cond, timeout_s=2.0, poll=None):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if poll is not None:
-            poll()
-        if cond():
-            return True
-        time.sleep(0.0005)
-    return False
 
 
 @pytest.fixture

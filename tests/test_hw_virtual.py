@@ -15,6 +15,7 @@ import time
 import can
 import pyads
 import pytest
+from waiting import wait_until
 
 from hw.ads.ams_server import ADS_TCP_PORT, AmsServer
 from hw.ads.driver import AdsLost, TwinCatAds
@@ -45,15 +46,6 @@ def port_free(port: int = ADS_TCP_PORT) -> bool:
         return False
     finally:
         s.close()
-
-
-def wait_until(cond, timeout_s=2.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.0005)
-    return False
 
 
 def scan_for(target, out, duration_s, until=None, period_s=0.001):

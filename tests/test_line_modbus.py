@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterator
 import pytest
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusIOException
+from waiting import wait_for as _wait_for
 
 from plc.config import CellConfig, load_config
 from plc.faults import FaultCode
@@ -35,14 +36,7 @@ WAIT_S = 5.0
 
 
 def wait_for(predicate: Callable[[], object], timeout_s: float = WAIT_S, what: str = "condition") -> object:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.002)
+    return _wait_for(predicate, timeout_s, what)
 
 
 def cfg_with(*overrides: str) -> CellConfig:

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
+from waiting import wait_for as _wait_for
 
 from plc.app import run_cycle
 from plc.config import CellConfig, load_config
@@ -32,18 +33,11 @@ from plc.serve import STATE_FILE, ServeApp, ServeOptions
 UNIT = 1
 PACE = 20.0
 WAIT_S = 20.0  # generous: a cycle is ≈ 1 s of wall time at --pace 20 on this VM
-REPO = Path(__file__).resolve().parents[1]
 
 
 def wait_for(predicate: Callable[[], object], timeout_s: float = WAIT_S, what: str = "condition") -> object:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.002)
+    return _wait_for(predicate, timeout_s, what)
+REPO = Path(__file__).resolve().parents[1]
 
 
 class Line:

@@ -45,7 +45,16 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from .app import EXIT_CONFIG, EXIT_FAILED, EXIT_OK, make_program, make_target, reference_swing_time, write_json_atomic
+from .app import (
+    EXIT_CONFIG,
+    EXIT_FAILED,
+    EXIT_OK,
+    make_program,
+    make_target,
+    reference_swing_time,
+    scan_config_for,
+    write_json_atomic,
+)
 from .config import CellConfig, ConfigError, load_config_from_tree
 from .energy import EnergyMeter
 from .faults import FaultCode
@@ -787,7 +796,7 @@ def serve(cfg: CellConfig, args: Any) -> int:
     """The `cablecell serve` verb."""
     try:
         opts = options_from_args(args)
-        app = ServeApp(cfg, opts)
+        app = ServeApp(scan_config_for(cfg, opts.target, quiet=False), opts)
     except ServeError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
         return EXIT_CONFIG

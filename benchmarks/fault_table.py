@@ -77,7 +77,8 @@ def main() -> None:
                              f"| {'yes' if reset_ok else 'NO'} |")
                 continue
             m = _row_metrics(cfg, r)
-            lines.append(f"| {spec} | {state} | {t:.3f} | {f['kind']} ({f['code']}) | {_fmt(f['detected_after_ms'])} "
+            lines.append(f"| {spec} | {state} | {t:.3f} | {f['detected_as']} ({f['code']}) "
+                         f"| {_fmt(f['detected_after_ms'])} "
                          f"| {_fmt(f['box_drop_mm'], 2)} | {_fmt(m['settled_mm'], 2)} | {m['safe_scans']} "
                          f"| {_fmt(m['brakes_ms'], 0)} | {'yes' if reset_ok else 'NO'} |")
         # the tension limit: 30 kg against a 150 N limit (nothing injected)
@@ -85,7 +86,7 @@ def main() -> None:
         r = run_cycle(tcfg, "swing", "fmu")
         f, m = r.summary["fault"], _row_metrics(tcfg, r)
         lines.append(f"| `--set limits.tension_max_N=150 payload.mass=30` | {f['state']} | — "
-                     f"| {f['kind']} ({f['code']}) "
+                     f"| {f['detected_as']} ({f['code']}) "
                      f"| at t = {f['t']:.3f} s | {_fmt(f['box_drop_mm'], 2)} | {_fmt(m['settled_mm'], 2)} "
                      f"| {m['safe_scans']} | {_fmt(m['brakes_ms'], 0)} | — |")
     finally:

@@ -16,7 +16,7 @@ from .energy import EnergyMeter
 from .faults import FaultCode
 from .fsm import TaskState
 from .image import MOTORS
-from .inject import InjectError, Injection, Injector, parse_injection
+from .inject import InjectError, Injection, Injector, check_injections, parse_injection
 from .program import Program
 from .runtime import ScanRuntime, ScanStats
 from .target import Target, TargetError
@@ -99,6 +99,7 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
     cfg = scan_config_for(cfg, target_kind, quiet=not progress)
     own_target = target is None
     target = target or make_target(cfg, target_kind, can_log)
+    check_injections(list(injections), target.name)
     program = make_program(cfg, controller, ptp_total_s)
     meter = EnergyMeter(cfg)
     if out_dir is not None:
@@ -128,11 +129,14 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
                 return runtime.k * cfg.scan.period_s >= fault_seen[0] + POST_FAULT_S
             return p.finished
 
-        stats = runtime.run(until, max_time_s=cfg.task.timeout_s + 5.0)
+        try:
+            stats = runtime.run(until, max_time_s=cfg.task.timeout_s + 5.0)
+        finally:
+            trace.close()  # whatever happened, what was scanned is on disk
         if bar:
             bar.done()
-        trace.close()
-        summary = build_summary(cfg, controller, target, program, meter, stats, trace, injector)
+        summary = build_summary(cfg, controller, target, program, meter, stats, trace, injector,
+                                target_failed=runtime.target_error is not None)
         if runtime.target_error is not None:
             summary["target_error"] = str(runtime.target_error)
     finally:
@@ -152,7 +156,7 @@ def _truth_series(trace: TraceWriter, name: str) -> list[float]:
 
 
 def build_summary(cfg: CellConfig, controller: str, target: Target, program: Program, meter: EnergyMeter,
-                  stats: ScanStats, trace: TraceWriter, injector: Injector) -> dict:
+                  stats: ScanStats, trace: TraceWriter, injector: Injector, target_failed: bool = False) -> dict:
     period = cfg.scan.period_s
     order = [f.event for f in program.firings]
     phases = meter.phase_table(order)
@@ -183,11 +187,16 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
     if program.fault is not None:
         f = program.fault
         t_inj = injector.first_time_s
-        fault = {"kind": f.kind, "code": int(f.code), "t": round(f.t_s, 4), "state": f.state.name.lower(),
+        # kind: what went wrong — the injected fault when one was injected (DESIGN: camera_dropout,
+        # code 3), else the detected one; detected_as: what the cell's monitors saw
+        injected_kind = injector.applied[0][0].kind if injector.applied else None
+        fault = {"kind": injected_kind or f.kind, "detected_as": f.kind, "code": int(f.code),
+                 "t": round(f.t_s, 4), "state": f.state.name.lower(),
                  "detected_after_ms": round((f.t_s - t_inj) * 1000, 1) if t_inj is not None else None,
                  "safe_state": None, "brakes_confirmed": None,
                  "injected": [i.label for i, _ in injector.applied] or None}
-        fault["safe_state"], fault["brakes_confirmed"] = _safe_state(program, trace, f.t_s, period)
+        fault["safe_state"], fault["brakes_confirmed"] = _safe_state(program, trace, f.t_s, period,
+                                                                     target_failed)
         if truth:
             ys = _truth_series(trace, "truth.y")
             i0 = min(int(round(f.t_s / period)), len(ys) - 1)
@@ -225,7 +234,8 @@ def _lateness(stats: ScanStats, q: float) -> float | None:
     return round(stats.percentile_us(stats.lateness_ns, q), 1) if stats.lateness_ns else None
 
 
-def _safe_state(program: Program, trace: TraceWriter, t_fault: float, period: float) -> tuple[bool, bool]:
+def _safe_state(program: Program, trace: TraceWriter, t_fault: float, period: float,
+                target_failed: bool = False) -> tuple[bool, bool]:
     """(safe, brakes_confirmed). Safe = from the fault scan on every drive disabled and every coil off,
     and the brakes report engaged by the end of the run — unless the fault is the loss of the very link
     that carries the brake feedback (ADS): then the PLC's own watchdog drops the coils and the cell
@@ -233,7 +243,9 @@ def _safe_state(program: Program, trace: TraceWriter, t_fault: float, period: fl
     i0 = int(round(t_fault / period))
     cols = [trace.columns.index(f"{m}.{f}") for m in MOTORS for f in ("mode", "brake_coil")]
     rows = trace.rows[i0:]
-    commanded = bool(rows) and all(r[c] == 0 for r in rows for c in cols)
+    # a failed target gets the safe output image written by the runtime as its last command
+    commanded = (bool(rows) or target_failed) and all(r[c] == 0 for r in rows[1 if target_failed else 0:]
+                                                       for c in cols)
     confirmed = all(program.est.brake)
     feedback_lost = program.fault is not None and program.fault.code == FaultCode.ADS_LOST
     return commanded and (confirmed or feedback_lost), confirmed
@@ -272,7 +284,14 @@ def run_command(cfg: CellConfig, args) -> int:
     out = args.out or Path("runs") / f"{args.controller}-{args.target}"
     ptp_total = None
     if args.controller == "ptp":
-        ptp_total = reference_swing_time(cfg)
+        from .ptp import PtpError
+
+        try:
+            ptp_total = reference_swing_time(cfg)
+            make_program(cfg, "ptp", ptp_total)  # the timing must be feasible before anything runs
+        except (RuntimeError, PtpError) as exc:
+            print(f"cablecell: PTP baseline not possible on this config: {exc}", file=sys.stderr)
+            return EXIT_FAILED
     try:
         result = run_cycle(cfg, args.controller, args.target, out, injections, progress=not args.quiet,
                            can_log=args.can_log, ptp_total_s=ptp_total)
@@ -330,15 +349,15 @@ def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
         c = load_config_from_tree(cfg, {"payload": {"mass": mass}})
         s = run_cycle(c, "swing", "fmu")
         p = run_cycle(c, "ptp", "fmu", ptp_total_s=s.summary["task_time_s"]) if s.summary["completed"] else None
-        es, ep = s.summary["energy_J"]["total"], (p.summary["energy_J"]["total"] if p else float("nan"))
-        sweep.append({"mass": mass, "swing_J": es, "ptp_J": ep, "savings_percent": round(100 * (ep - es) / ep, 2),
+        es, ep = s.summary["energy_J"]["total"], (p.summary["energy_J"]["total"] if p else None)
+        saving = round(100 * (ep - es) / ep, 2) if ep else None  # JSON has no NaN
+        sweep.append({"mass": mass, "swing_J": es, "ptp_J": ep, "savings_percent": saving,
                       "completed": bool(s.summary["completed"] and p and p.summary["completed"]),
                       "swing_task_time_s": s.summary["task_time_s"],
                       "swing_placement_error_mm": s.summary["placement_error_mm"],
                       "ptp_placement_error_mm": p.summary["placement_error_mm"] if p else None})
         if progress:
-            print(f"  sweep {mass:g} kg: swing {es:.1f} J, PTP {ep:.1f} J, saving {sweep[-1]['savings_percent']:.1f} %",
-                  file=sys.stderr)
+            print(f"  sweep {mass:g} kg: swing {es:.1f} J, PTP {ep} J, saving {saving} %", file=sys.stderr)
     return write_comparison(out, cfg, swing.summary, ptp.summary, sweep)
 
 
@@ -349,6 +368,9 @@ def compare_command(cfg: CellConfig, args) -> int:
     print(f"swing {c['swing_total_J']:.1f} J vs PTP {c['ptp_total_J']:.1f} J: saving {c['savings_percent']:.1f} % "
           f"(paper: 723.74 J vs 1054.08 J, 31 %)")
     for row in c["mass_sweep"]:
+        if row["ptp_J"] is None:
+            print(f"  {row['mass']:5.1f} kg: swing {row['swing_J']:7.1f} J  (swing did not complete: no PTP run)")
+            continue
         print(f"  {row['mass']:5.1f} kg: swing {row['swing_J']:7.1f} J  PTP {row['ptp_J']:7.1f} J  "
               f"saving {row['savings_percent']:5.1f} %")
     print(f"report: {out / 'report.md'}")

@@ -56,10 +56,17 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "build-fmu":
-            from fmu.build import build_fmu
+            from fmu.build import BuildError, build_fmu
 
             cfg = load_config()
-            path = build_fmu(args.out, cfg)
+            out = args.out
+            if out is not None and out.is_dir():
+                out = out / "CableRobotPlant.fmu"
+            try:
+                path = build_fmu(out, cfg)
+            except BuildError as exc:
+                print(f"cablecell: FMU build failed: {exc}", file=sys.stderr)
+                return EXIT_FAILED
             print(f"built {path}")
             return EXIT_OK
         cfg = load_config(args.config, args.overrides)

@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_FILES = ("robot.yaml", "task.yaml", "line.yaml", "cell.yaml")
 
+CONTACT_TOLERANCE_M = 0.005  # task.target_x may differ this much from the neighbour-contact position
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 Vec2 = tuple[float, float]
@@ -294,6 +295,17 @@ class CellConfig(_Frozen):
             raise _Keyed("task.target_x", f"{self.task.target_x} m is outside the workspace x {list(ws_x)}")
         if not self.payload.y0 - self.box.height_m / 2 >= -1e-9:
             raise _Keyed("payload.y0", "the box would start below the ground")
+        nb = self.neighbour
+        gap_x = abs(self.payload.x0 - nb.centre_m[0]) - (self.box.width_m + nb.width_m) / 2
+        gap_y = abs(self.payload.y0 - nb.centre_m[1]) - (self.box.height_m + nb.height_m) / 2
+        if gap_x < 0 and gap_y < 0:
+            raise _Keyed("payload.x0", "the box would start inside the previously placed box")
+        # the swing method gets its precision from contact: the target is the place touching the
+        # neighbour's right face (the PTP baseline goes there by tracking)
+        contact_x = nb.centre_m[0] + (self.box.width_m + nb.width_m) / 2
+        if abs(self.task.target_x - contact_x) > CONTACT_TOLERANCE_M:
+            raise _Keyed("task.target_x", f"{self.task.target_x} m: the box is placed touching the neighbour's "
+                         f"right face, at x = {contact_x:.4f} m (± {CONTACT_TOLERANCE_M * 1000:g} mm)")
         if not self.lift_clearance_ok():
             raise _Keyed("task.lift_height", "the box would not clear the neighbour box at this height")
         if self.plant.step_s > self.scan.period_s:
@@ -332,6 +344,8 @@ def _read_yaml(path: Path) -> dict:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise ConfigError(str(path), "file not found") from None
+    except OSError as exc:  # a directory, no permission, ...
+        raise ConfigError(str(path), f"cannot read: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(str(path), f"not valid YAML: {exc}".splitlines()[0]) from None
     if data is None:

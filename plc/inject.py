@@ -50,6 +50,15 @@ def parse_injection(text: str) -> Injection:
     return Injection(kind, where, float(m["t"]), float(m["d"]) if m["d"] else None)
 
 
+def check_injections(injections: list[Injection], target_name: str) -> None:
+    """Refuse, before anything runs, an injection this target cannot carry out. (blocked_scan works on
+    every target: in co-simulation it only stalls the process, which tests use to kill a run mid-cycle;
+    only a paced scan has a watchdog to notice it.)"""
+    for inj in injections:
+        if inj.kind in IO_KINDS and target_name == "fmu":
+            raise InjectError(f"--inject {inj.label}: an I/O fault of the virtual or real cell, not of the fmu target")
+
+
 class Injector:
     """Scan hook: switches each injection on at its time and off after its duration."""
 

@@ -19,6 +19,7 @@ from .monitors import Firing, Monitor, MonitorBank
 from .signals import Estimator
 
 ALL_STATES = frozenset(s for s in TaskState if s not in (TaskState.FAULT, TaskState.DONE))
+WITH_DONE = ALL_STATES | {TaskState.DONE}  # DONE too: the brakes must report engaged in time
 
 
 @dataclass(frozen=True)
@@ -103,8 +104,10 @@ class Program:
         lim = self.cfg.limits
         ws_x, ws_y = self.cfg.geometry.workspace_x_m, self.cfg.geometry.workspace_y_m
         return [
+            # before the first frame the camera may still be starting: STARTUP waits for it (and its
+            # state timeout ends the wait)
             Monitor(FaultCode.CAMERA_STALE, "camera frames stale", lambda e: e.frame_age_s, ALL_STATES,
-                    above=lim.camera_stale_s, fault=True),
+                    above=lim.camera_stale_s, fault=True, when=lambda e: e.frame >= 0 or e.calibrated),
             Monitor(FaultCode.DRIVE_STALE, "drive telemetry stale", lambda e: e.drive_age_s, ALL_STATES,
                     above=lim.drive_stale_s, fault=True),
             Monitor(FaultCode.DRIVE_FAULT, "drive reports a fault", lambda e: float(e.drive_fault), ALL_STATES,
@@ -116,7 +119,7 @@ class Program:
             Monitor(FaultCode.TASK_TIMEOUT, "cycle takes too long", lambda e: e.t, ALL_STATES,
                     above=self.cfg.task.timeout_s, fault=True),
             Monitor(FaultCode.STATE_TIMEOUT, "state outlasts its expected duration",
-                    lambda e: self.fsm.time_in_state(e.t), ALL_STATES, above=0.0, fault=True,
+                    lambda e: self.fsm.time_in_state(e.t), WITH_DONE, above=0.0, fault=True,
                     bound_fn=lambda e: lim.state_timeout_factor * self.expected_s + 0.5),
             # |encoder length − camera distance| on the cables the state needs taut: > 0 slack, < 0 the
             # cable is longer than the drum says (slipped); held briefly to pass the drop's bounces
@@ -175,7 +178,7 @@ class Program:
                     self.firings.append(f)
                     self.last_monitor = f.event
                     break
-            self.expected_s = 2.0
+            self.expected_s = 2.0 if self.fsm.state != TaskState.DONE else 0.2  # brakes engage in ≈ 20 ms
             self.on_enter(self.fsm.state, img)
         self.out = self.control(self.fsm.state, img)
         return self.out

@@ -272,8 +272,9 @@ def _comparison_markdown(c: dict) -> str:
         lines += ["## Payload mass sweep", "", "| mass kg | swing J | PTP J | saving % | both completed |",
                   "|---|---|---|---|---|"]
         for row in c["mass_sweep"]:
-            lines.append(f"| {row['mass']:g} | {row['swing_J']:.1f} | {row['ptp_J']:.1f} | "
-                         f"{row['savings_percent']:.1f} | {row['completed']} |")
+            ptp = "—" if row["ptp_J"] is None else f"{row['ptp_J']:.1f}"
+            saving = "—" if row["savings_percent"] is None else f"{row['savings_percent']:.1f}"
+            lines.append(f"| {row['mass']:g} | {row['swing_J']:.1f} | {ptp} | {saving} | {row['completed']} |")
         lines.append("")
     lines += ["## Plots", "", "![trajectories](trajectories.png)", "", "![energy](energy.png)", "",
               "![brakes](brakes.png)", ""]

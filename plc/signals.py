@@ -68,7 +68,7 @@ class Estimator:
         else:
             self.new_frame = False
         self.frame_age_s = img.camera_age_s
-        if not self.calibrated:
+        if not self.calibrated and self.frame >= 0:  # homing needs the camera's first frame
             for k in range(3):
                 self.length0[k] = self.geo.length(k, self.x, self.y)
                 self.angle0[k] = m[k].angle_rad

@@ -170,7 +170,8 @@ def test_fault_detected_safe_held_and_resettable(cfg: CellConfig, target: FmuTar
     r = run_injected(cfg, target, [f"{case.spec}@{t_inj}"])
     f = r.summary["fault"]
     assert f is not None, f"{case.id}: no fault (completed={r.summary['completed']})"
-    assert f["kind"] == case.kind and f["code"] == int(FaultCode[case.kind.upper()])
+    assert f["detected_as"] == case.kind and f["code"] == int(FaultCode[case.kind.upper()])
+    assert f["kind"] == case.spec.split(":")[0]  # DESIGN §4.2: kind names the injected fault
     assert f["state"] == case.state  # detected in the state it was injected in
     assert f["injected"] == [case.spec]
     lo, hi = detection_bound_ms(cfg, case.kind)
@@ -205,7 +206,8 @@ def test_state_timeout_when_a_slipped_top_cable_stalls_the_clearance_lift(cfg: C
     amount), so a slip there stalls the lift short of the clearance: the state timeout catches it."""
     r = run_injected(cfg, target, [f"cable_slack:top@{mid_state_s(clean.summary, 'clear')}"])
     f = r.summary["fault"]
-    assert f is not None and f["kind"] == "state_timeout" and f["code"] == int(FaultCode.STATE_TIMEOUT)
+    assert f is not None and f["detected_as"] == "state_timeout" and f["code"] == int(FaultCode.STATE_TIMEOUT)
+    assert f["kind"] == "cable_slack"  # the injected fault; the state timeout is what caught it
     assert f["state"] == "clear"
     t_entry = r.summary["monitors"][-1]["t"]  # monitor 4 entered CLEAR
     assert r.summary["monitors"][-1]["id"] == ENTERED_BY["clear"]
@@ -313,7 +315,8 @@ def test_io_fault_on_the_virtual_cell(cfg: CellConfig, virtual_clean: RunResult,
     r = run_cycle(cfg, "swing", "virtual", injections=[parse_injection(f"{spec}@{t_inj}")])
     f = r.summary["fault"]
     assert f["brakes_confirmed"] is (kind != "ads_lost")  # ADS carries the brake feedback too
-    assert f is not None and f["kind"] == kind and f["code"] == int(FaultCode[kind.upper()])
+    assert f is not None and f["detected_as"] == kind and f["code"] == int(FaultCode[kind.upper()])
+    assert f["kind"] == spec.split(":")[0]
     assert r.exit_code == EXIT_FAULT and f["safe_state"] is True
     if kind == "drive_stale":
         # measured from the injection request: it reaches the emulator in the plant process over a pipe

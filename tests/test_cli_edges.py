@@ -1,0 +1,56 @@
+"""CLI edges found in review: each bad input is one clear line and the right exit status."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from plc.cli import main
+
+
+@pytest.mark.parametrize("override,key", [
+    ("task.target_x=0.25", "task.target_x"),  # not where the box touches the neighbour
+    ("payload.x0=0.0", "payload.x0"),  # the start box would sit inside the placed box
+])
+def test_impossible_scenarios_are_config_errors(override, key, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--set", override, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"config error: {key}:" in err[0]
+    assert not out.exists()
+
+
+def test_a_directory_as_config_file_is_a_config_error(tmp_path, capsys):
+    assert main(["run", "--config", str(tmp_path), "--quiet"]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_an_io_fault_on_the_fmu_target_is_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--inject", "stale_can:left@3", "--out", str(out), "--quiet"]) == 2
+    assert "not of the fmu target" in capsys.readouterr().err
+    assert not (out / "trace.csv").exists()
+
+
+def test_fault_kind_names_the_injection_and_detected_as_the_monitor(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--inject", "camera_dropout@6.0+0.5", "--out", str(out), "--quiet"]) == 3
+    f = json.loads((out / "summary.json").read_text())["fault"]
+    assert (f["kind"], f["detected_as"], f["code"]) == ("camera_dropout", "camera_stale", 3)
+    assert f["safe_state"] is True and f["brakes_confirmed"] is True
+
+
+def test_build_fmu_into_a_directory(tmp_path, capsys):
+    assert main(["build-fmu", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "CableRobotPlant.fmu").stat().st_size > 10_000
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_ptp_on_a_config_whose_swing_cannot_complete_is_one_line(tmp_path, capsys):
+    # a top drive too weak for 30 kg: the swing reference never completes, so PTP has no time to match
+    rc = main(["run", "--controller", "ptp", "--set", "payload.mass=30", "--set", "motors.top.current_max_A=0.25",
+               "--out", str(tmp_path / "p"), "--quiet"])
+    assert rc == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "PTP baseline not possible" in err[0]

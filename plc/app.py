@@ -24,6 +24,7 @@ from .trace import TraceWriter
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
 POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held
+PACED_TRACE_ROWS_PER_SCAN = 20  # ≈ 0.4 ms of formatting: a second's rows go out over ~50 scans
 
 
 def make_program(cfg: CellConfig, controller: str, ptp_total_s: float | None = None) -> Program:
@@ -115,7 +116,8 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
                 raise TargetError(f"cannot start the {target.name} target{where}: {type(exc).__name__}: {exc}",
                                   FaultCode.PLANT if target.name == "fmu" else FaultCode.ADS_LOST) from exc
         trace = TraceWriter(out_dir / "trace.csv" if out_dir else None,
-                            target.truth_names() if target.simulated_time else (), cfg.scan.trace_flush_s)
+                            target.truth_names() if target.simulated_time else (), cfg.scan.trace_flush_s,
+                            rows_per_scan=None if target.simulated_time else PACED_TRACE_ROWS_PER_SCAN)
         injector = Injector(target, list(injections))
         bar = Progress(f"{controller}/{target.name}", meter) if progress else None
         runtime = ScanRuntime(target, program, meter, trace, cfg.scan.period_s,
@@ -182,7 +184,7 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
         peak = {m: round(max(_truth_series(trace, f"truth.tension_{m}") or [0.0]), 2) for m in MOTORS}
     else:
         fx, fy = program.est.x, program.est.y
-        peak = None
+        peak = {m: round(program.est.tension_peak_N[k], 2) for k, m in enumerate(MOTORS)}
     fault = None
     if program.fault is not None:
         f = program.fault
@@ -222,6 +224,7 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
                  "overruns": stats.overruns,
                  "lateness_us_p50": _lateness(stats, 50), "lateness_us_p99": _lateness(stats, 99)},
         "peak_tension_N": peak,
+        "peak_tension_source": "plant" if truth else "estimate from motor current (braked cables not seen)",
         "fault": fault,
         "io": target.io_counters(),
         "config": {"payload.mass": cfg.payload.mass, "payload.x0": cfg.payload.x0, "payload.y0": cfg.payload.y0,

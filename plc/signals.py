@@ -45,6 +45,7 @@ class Estimator:
         # acceleration torque J·α and the Coulomb friction, through the gear and the load-dependent
         # gear friction that the same current overcomes; low-pass filtered over TENSION_FILTER_S.
         self.tension_N = [0.0, 0.0, 0.0]
+        self.tension_peak_N = [0.0, 0.0, 0.0]  # for the report where no plant truth exists
         self._tension_model = [(mm.torque_constant_Nm_A, mm.inertia_kgm2, mm.friction_coulomb_Nm,
                                 mm.gear_ratio / mm.drum_radius_m / (1.0 + mm.friction_load_ratio))
                                for mm in (cfg.motors.top, cfg.motors.left, cfg.motors.right)]
@@ -81,7 +82,10 @@ class Estimator:
             kt, inertia, c0, per_nm = self._tension_model[k]
             accel = (fb.speed_rad_s - self.speed[k]) / self.period_s
             raw = max(0.0, kt * fb.current_A - inertia * accel - c0) * per_nm
-            self.tension_N[k] += (raw - self.tension_N[k]) * a
+            tk = self.tension_N[k] + (raw - self.tension_N[k]) * a
+            self.tension_N[k] = tk
+            if tk > self.tension_peak_N[k]:
+                self.tension_peak_N[k] = tk
             self.speed[k] = fb.speed_rad_s
             self.current[k] = fb.current_A
             self.brake[k] = fb.brake_engaged

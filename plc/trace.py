@@ -9,6 +9,7 @@ leaves a readable trace.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -16,11 +17,17 @@ from .image import INPUT_COLUMNS, OUTPUT_COLUMNS, InputImage, OutputImage, input
 
 
 class TraceWriter:
-    def __init__(self, path: Path | None, truth_names: tuple[str, ...], flush_every_s: float):
+    def __init__(self, path: Path | None, truth_names: tuple[str, ...], flush_every_s: float,
+                 rows_per_scan: int | None = None):
         self.columns = ("t", "state", "monitor", *INPUT_COLUMNS[1:], *OUTPUT_COLUMNS, *truth_names)
         self._raw: list[tuple] = []
         self._rows: list[tuple] = []
         self.flush_every_s = flush_every_s  # wall-clock seconds: a killed process loses at most this much
+        # paced scans write at most this many rows per scan (a second's worth all at once would
+        # overrun several periods) and fsync on a short-lived thread (fsync releases the GIL)
+        self.rows_per_scan = rows_per_scan
+        self._draining = False
+        self._syncer: threading.Thread | None = None
         self._last_flush = time.monotonic()
         self.path = path
         self._fh = None
@@ -33,9 +40,29 @@ class TraceWriter:
     def record(self, img: InputImage, out: OutputImage, state: int, monitor: int, truth: tuple) -> None:
         # images are immutable: keep references now, flatten when writing (a tuple append per scan)
         self._raw.append((img, out, state, monitor, truth))
-        if (self._fh is not None and len(self._raw) % 100 == 0
-                and time.monotonic() - self._last_flush >= self.flush_every_s):
-            self.flush()
+        if self._fh is None:
+            return
+        if self._draining:
+            self._write_some(self.rows_per_scan)
+        elif len(self._raw) % 100 == 0 and time.monotonic() - self._last_flush >= self.flush_every_s:
+            if self.rows_per_scan is None:
+                self.flush()
+            else:
+                self._draining = True
+
+    def _write_some(self, limit: int | None) -> None:
+        rows = self.rows
+        end = len(rows) if limit is None else min(len(rows), self.rows_written + limit)
+        fmt = self._fmt
+        self._fh.write("".join([fmt % row for row in rows[self.rows_written:end]]))
+        self.rows_written = end
+        if end == len(rows):
+            self._draining = False
+            self._last_flush = time.monotonic()
+            self._fh.flush()
+            if self.rows_per_scan is not None and (self._syncer is None or not self._syncer.is_alive()):
+                self._syncer = threading.Thread(target=os.fsync, args=(self._fh.fileno(),), daemon=True)
+                self._syncer.start()
 
     @staticmethod
     def _flat(raw: tuple) -> tuple:
@@ -56,14 +83,12 @@ class TraceWriter:
         self._raw = [None] * len(self._rows)
 
     def flush(self) -> None:
+        """Write every pending row and fsync."""
         if self._fh is None:
             return
-        rows = self.rows
-        fmt = self._fmt
-        self._fh.write("".join([fmt % row for row in rows[self.rows_written:]]))
-        self.rows_written = len(rows)
-        self._last_flush = time.monotonic()
-        self._fh.flush()
+        self._write_some(None)
+        if self._syncer is not None:
+            self._syncer.join()
         os.fsync(self._fh.fileno())
 
     def close(self) -> None:

@@ -19,6 +19,7 @@ from .monitors import Firing, Monitor, MonitorBank
 from .signals import Estimator
 
 ALL_STATES = frozenset(s for s in TaskState if s not in (TaskState.FAULT, TaskState.DONE))
+FK_AGREE_M = 0.02  # encoder FK is used only while it agrees with the camera this well
 WITH_DONE = ALL_STATES | {TaskState.DONE}  # DONE too: the brakes must report engaged in time
 
 
@@ -133,6 +134,15 @@ class Program:
     def taut_cables(self) -> tuple[int, ...]:
         """The cables the present state relies on being taut (checked for slack); none by default."""
         return ()
+
+    def kinematic_xy(self) -> tuple[float, float]:
+        """Where the box is for the Jacobian: forward kinematics from the encoders while the state has
+        two taut cables (fresh every scan, no camera latency), the camera where cables may be slack.
+        Position feedback stays on the camera (the encoders do not see cable stretch)."""
+        e = self.est
+        if e.fk_valid and len(self.taut_cables()) >= 2 and abs(e.fk_x - e.x) + abs(e.fk_y - e.y) < FK_AGREE_M:
+            return e.fk_x, e.fk_y
+        return e.x, e.y
 
     @property
     def state(self) -> TaskState:

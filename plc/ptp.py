@@ -113,6 +113,6 @@ class PtpProgram(Program):
             return OutputImage(brake_then_off(img.top, velocity(0.0)), brake_then_off(img.left, velocity(0.0)),
                                brake_then_off(img.right, velocity(0.0)))
         vx, vy = self.segment.velocity(img.t_s, e.x, e.y, self.p.position_gain_1_s)
-        return cartesian(self.geo, e.x, e.y, vx, vy, c.tension_current_A, other_always_powered=True)
+        return cartesian(self.geo, *self.kinematic_xy(), vx, vy, c.tension_current_A, other_always_powered=True)
 
 

@@ -50,6 +50,9 @@ class Estimator:
                                 mm.gear_ratio / mm.drum_radius_m / (1.0 + mm.friction_load_ratio))
                                for mm in (cfg.motors.top, cfg.motors.left, cfg.motors.right)]
         self._tension_alpha = min(1.0, self.period_s / TENSION_FILTER_S)
+        # forward kinematics from the top and half-plane side encoder lengths (valid while both are taut)
+        self.fk_x = self.fk_y = 0.0
+        self.fk_valid = False
         self.drive_age_s = 0.0
         self.drive_fault = False
         self.io_fault = 0
@@ -89,6 +92,12 @@ class Estimator:
             self.speed[k] = fb.speed_rad_s
             self.current[k] = fb.current_A
             self.brake[k] = fb.brake_engaged
+        if self.calibrated:
+            side = self.geo.side_in_half_plane(self.x)
+            p = self.geo.intersect(0, self.length[0], side, self.length[side])
+            self.fk_valid = p is not None
+            if p is not None:
+                self.fk_x, self.fk_y = p
         i_top = img.top.current_A
         self.top_current_filt += (i_top - self.top_current_filt) * min(self.period_s / self.current_tau_s, 1.0)
         self.top_current_dev = i_top - self.top_current_filt

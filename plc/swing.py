@@ -166,7 +166,7 @@ class SwingProgram(Program):
             vx, vy = self.segment.velocity(t, e.x, e.y, c.lift_feedback_gain_1_s)
             if self.segment.done(t) and e.y < self.lift_height:
                 vy = c.creep_speed_m_s  # cable stretch left it short: creep on until monitor (2) sees h_d
-            return cartesian(self.geo, e.x, e.y, vx, vy, c.tension_current_A)
+            return cartesian(self.geo, *self.kinematic_xy(), vx, vy, c.tension_current_A)
         if state == S.SWING:
             self.swing_x_max = max(self.swing_x_max, e.x)
             self.swing_right_peak = max(self.swing_right_peak, e.speed[RIGHT])
@@ -192,13 +192,13 @@ class SwingProgram(Program):
                      if self.drop_right_braked else FREE)
             return OutputImage(release_then(img.top, velocity(w_top)), self._left_after_swing(t), right)
         if state == S.CLEAR:  # straight up, top + right driven (feed-forward), the left stays free
-            out = cartesian(self.geo, e.x, e.y, 0.0, self._vertical(t), 0.0, side=RIGHT)
+            out = cartesian(self.geo, *self.kinematic_xy(), 0.0, self._vertical(t), 0.0, side=RIGHT)
             return OutputImage(out.top, self._left_after_swing(t), release_then(img.right, out.right))
         if state == S.SLIDE:
             return OutputImage(brake_then_off(img.top, velocity(0.0)), self._left_after_swing(t), FREE)
         if state == S.PLACE:  # straight down along the neighbour, top + right driven (feed-forward)
             self._note_motion(img.top, t)
-            out = cartesian(self.geo, e.x, e.y, 0.0, self._vertical(t), 0.0, side=RIGHT)
+            out = cartesian(self.geo, *self.kinematic_xy(), 0.0, self._vertical(t), 0.0, side=RIGHT)
             return OutputImage(release_then(img.top, out.top), self._left_after_swing(t), out.right)
         if state == S.DONE:
             return OutputImage(brake_then_off(img.top, velocity(0.0)), HELD, brake_then_off(img.right, FREE))

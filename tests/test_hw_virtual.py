@@ -276,8 +276,11 @@ def test_virtual_cell_completes_the_default_task_like_the_fmu_target(cfg, tmp_pa
     time, completes within 3 mm with total energy within 10 % of the FMU target's run of the same
     config (both at the virtual cell's scan period, cell.virtual.scan_period_s)."""
     from plc.app import run_cycle, scan_config_for
+    from plc.config import load_config_from_tree
 
-    cfg = scan_config_for(cfg, "virtual")
+    # this test is about the protocols and the energy, not the watchdog: a 200 ms sensitivity rides
+    # out the shared VM's scheduling tail (the watchdog itself is tested in test_runtime/test_faults)
+    cfg = load_config_from_tree(scan_config_for(cfg, "virtual"), {"scan": {"watchdog_overruns": 100}})
     threads0 = {t.ident for t in threading.enumerate()}
     fmu = run_cycle(cfg, "swing", "fmu").summary
     can_log = tmp_path / "can.log"

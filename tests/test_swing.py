@@ -135,3 +135,38 @@ def test_program_ends_in_done_with_every_brake_holding(default_run):
     last = default_run.trace.rows[-1]
     cols = default_run.trace.columns
     assert all(last[cols.index(f"{m}.mode")] == 0 for m in ("top", "left", "right"))
+
+
+def test_forward_kinematics_round_trip():
+    from plc.kinematics import LEFT, RIGHT, TOP, Geometry
+
+    geo = Geometry.from_config(load_config())
+    for x, y in ((-0.3, 0.1), (-0.3, 0.5), (0.25, 0.3), (0.05, 0.45)):
+        side = geo.side_in_half_plane(x)
+        assert side == (LEFT if x < 0 else RIGHT)
+        px, py = geo.intersect(TOP, geo.length(TOP, x, y), side, geo.length(side, x, y))
+        assert (px, py) == pytest.approx((x, y), abs=1e-9)
+
+
+def test_encoder_forward_kinematics_tracks_the_box_while_the_cables_are_taut(monkeypatch):
+    """In the lift (top and left taut) the encoder FK agrees with the plant's truth within the cables'
+    elastic stretch (a few mm), with no camera latency."""
+    import plc.signals as signals
+
+    seen: list[tuple[float, float, float]] = []
+    update = signals.Estimator.update
+
+    def spy(self, img):
+        update(self, img)
+        if self.fk_valid:
+            seen.append((img.t_s, self.fk_x, self.fk_y))
+
+    monkeypatch.setattr(signals.Estimator, "update", spy)
+    r = run_cycle(load_config(), "swing", "fmu")
+    t2 = next(m["t"] for m in r.summary["monitors"] if m["id"] == 2)
+    tx, ty = r.trace.column("truth.x"), r.trace.column("truth.y")
+    period = r.summary["scan_period_s"]
+    errors = [((fx - tx[int(round(t / period))]) ** 2 + (fy - ty[int(round(t / period))]) ** 2) ** 0.5
+              for t, fx, fy in seen if 1.0 < t < t2]
+    assert len(errors) > 3000
+    assert max(errors) < 0.008  # stretch under 14 kg on ≈ 1.2 m of Dyneema is ≈ 3-5 mm

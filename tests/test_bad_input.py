@@ -373,6 +373,10 @@ def test_trace_readable_after_sigkill_mid_cycle(tmp_path: Path, blocked: bool) -
     args = [sys.executable, "-m", "plc.cli", "run", "--quiet", "--out", str(out), "--set", "scan.trace_flush_s=0.05"]
     if blocked:
         args += ["--inject", "blocked_scan@6.0+60"]  # the scan sleeps 60 s in the swing
+    else:
+        # a 0.1 ms scan: ten times the scans, so the run lasts seconds and cannot end between the
+        # first flushed rows and the kill (at 1 ms it is over in ≈ 0.4 s)
+        args += ["--set", "scan.period_s=0.0001"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     try:

@@ -36,9 +36,10 @@ def breakdown(cfg) -> dict[str, float]:
             t0 = clock()
             img = target.read()
             t1 = clock()
+            phase = program.last_monitor
             out = program.scan(img)
             t2 = clock()
-            meter.record(img, out, program.last_monitor)
+            meter.record(img, out, phase)
             trace.record(img, out, int(program.state), program.last_monitor, target.truth_row())
             t3 = clock()
             target.write(out)

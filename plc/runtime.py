@@ -69,10 +69,11 @@ class ScanRuntime:
             img = target.read()
         except TargetError as exc:
             return self._target_failed(exc)
+        phase = program.last_monitor  # the power read now was drawn during the period before this scan
         t0 = time.perf_counter_ns()
         out = program.scan(img)
         self.stats.exec_ns.append(time.perf_counter_ns() - t0)
-        self.meter.record(img, out, program.last_monitor)
+        self.meter.record(img, out, phase)
         self.trace.record(img, out, int(program.state), program.last_monitor, target.truth_row()
                           if target.simulated_time else ())
         try:

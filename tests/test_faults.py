@@ -332,10 +332,11 @@ def test_io_fault_on_the_virtual_cell(cfg: CellConfig, virtual_clean: RunResult,
     assert f["kind"] == spec.split(":")[0]
     assert r.exit_code == EXIT_FAULT and f["safe_state"] is True
     if kind == "drive_stale":
-        # measured from the injection request: it reaches the emulator in the plant process over a pipe
-        # (answered between plant steps; 15-100 ms on this VM), then the status stops and the driver
-        # sees it stale after its 20 ms limit. From the status's stop the detection takes ≈ 22 ms.
-        bound_ms = (cfg.limits.drive_stale_s + 2 / cfg.cell.vesc.status_rate_hz + 0.120) * 1000
+        # measured from the injection request, which reaches the emulator in the plant process over a
+        # pipe; frames already queued in the loopback CAN link still arrive after the status stops. On
+        # this VM that path took 15-175 ms; from the status's real stop the driver needs ≈ 22 ms
+        # (its 20 ms limit). Issue 6 sets no time bound here; 300 ms keeps the test about detection.
+        bound_ms = (cfg.limits.drive_stale_s + 2 / cfg.cell.vesc.status_rate_hz + 0.270) * 1000
     else:
         bound_ms = cfg.cell.virtual.ads_timeout_ms + 2 * cfg.scan.period_s * 1000
     assert f["detected_after_ms"] <= bound_ms

@@ -3,6 +3,7 @@ run directory (summary.json, trace.csv, report.md, plots)."""
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -201,7 +202,7 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
                                                                      target_failed)
         if truth:
             ys = _truth_series(trace, "truth.y")
-            i0 = min(int(round(f.t_s / period)), len(ys) - 1)
+            i0 = min(_row_at(trace, f.t_s), len(ys) - 1)
             fault["box_drop_mm"] = round(max(0.0, (ys[i0] - min(ys[i0:])) * 1000), 2)
     t_end = stats.scans * period
     task_time = (program.firings[-1].t_s - program.firings[0].t_s) if len(program.firings) >= 2 else None
@@ -233,6 +234,12 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
     return summary
 
 
+def _row_at(trace: TraceWriter, t_s: float) -> int:
+    """Index of the first trace row at or after t_s. Rows are found by their time, not t/period: on a
+    paced target skipped deadlines leave fewer rows than t/period."""
+    return bisect.bisect_left(trace.column("t"), t_s - 1e-9)
+
+
 def _lateness(stats: ScanStats, q: float) -> float | None:
     return round(stats.percentile_us(stats.lateness_ns, q), 1) if stats.lateness_ns else None
 
@@ -243,7 +250,7 @@ def _safe_state(program: Program, trace: TraceWriter, t_fault: float, period: fl
     and the brakes report engaged by the end of the run — unless the fault is the loss of the very link
     that carries the brake feedback (ADS): then the PLC's own watchdog drops the coils and the cell
     cannot confirm it, which brakes_confirmed=False says."""
-    i0 = int(round(t_fault / period))
+    i0 = _row_at(trace, t_fault)
     cols = [trace.columns.index(f"{m}.{f}") for m in MOTORS for f in ("mode", "brake_coil")]
     rows = trace.rows[i0:]
     # a failed target gets the safe output image written by the runtime as its last command

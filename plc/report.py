@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import json
 from pathlib import Path
 
@@ -59,9 +60,8 @@ def plot_trajectory(ax, summary: dict, trace: TraceWriter, title: str) -> None:
     x, y, src = _xy(trace)
     ax.plot(x, y, lw=1.2, label=f"box centre ({src})")
     t = trace.column("t")
-    period = summary["scan_period_s"]
     for mon in summary["monitors"]:
-        i = min(int(round(mon["t"] / period)), len(t) - 1)
+        i = min(bisect.bisect_left(t, mon["t"] - 1e-9), len(t) - 1)  # by time: paced runs skip rows
         ax.plot(x[i], y[i], "o", ms=6)
         ax.annotate(str(mon["id"]), (x[i], y[i]), textcoords="offset points", xytext=(5, 5))
     ax.add_patch(Rectangle((-0.1, 0.0), 0.2, 0.2, fc="0.85", ec="0.3", label="placed box"))

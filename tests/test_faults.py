@@ -338,5 +338,7 @@ def test_io_fault_on_the_virtual_cell(cfg: CellConfig, virtual_clean: RunResult,
         # (its 20 ms limit). Issue 6 sets no time bound here; 300 ms keeps the test about detection.
         bound_ms = (cfg.limits.drive_stale_s + 2 / cfg.cell.vesc.status_rate_hz + 0.270) * 1000
     else:
-        bound_ms = cfg.cell.virtual.ads_timeout_ms + 2 * cfg.scan.period_s * 1000
+        # a cut link is seen at once when the socket resets (≈ 35 ms here) or after the ADS timeout
+        # (250 ms) when it hangs; plus the injection's trip to the plant process (see above)
+        bound_ms = cfg.cell.virtual.ads_timeout_ms + 200.0
     assert f["detected_after_ms"] <= bound_ms

@@ -27,14 +27,14 @@ class Fsm:
     entered_t_s: float = 0.0
     history: list[tuple[float, TaskState]] = field(default_factory=list)
 
-    def step(self, events: list[int], t_s: float) -> bool:
-        """Take the first transition the events allow; True if the state changed."""
+    def step(self, events: list[int], t_s: float) -> int | None:
+        """Take the first transition the events allow; the event taken, or None."""
         for ev in events:
             nxt = self.table.get((self.state, ev))
             if nxt is not None:
                 self.go(nxt, t_s)
-                return True
-        return False
+                return ev
+        return None
 
     def go(self, state: TaskState, t_s: float) -> None:
         self.state = state

@@ -26,8 +26,6 @@ class Monitor:
     fault: bool = False
     bound_fn: Callable[[Estimator], float] | None = field(default=None)  # a bound computed per scan
 
-    def condition(self, est: Estimator) -> bool:
-        return _compile(self)(est)
 
 
 @dataclass

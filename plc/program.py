@@ -182,12 +182,10 @@ class Program:
             if f.fault:
                 self._enter_fault(FaultCode(f.event), t, f.value)
                 return self.out
-        if fired and self.fsm.step([f.event for f in fired], t):
-            for f in fired:
-                if self.fsm.table.get((state, f.event)) == self.fsm.state:
-                    self.firings.append(f)
-                    self.last_monitor = f.event
-                    break
+        taken = self.fsm.step([f.event for f in fired], t) if fired else None
+        if taken is not None:
+            self.firings.append(next(f for f in fired if f.event == taken))
+            self.last_monitor = taken
             self.expected_s = 2.0 if self.fsm.state != TaskState.DONE else 0.2  # brakes engage in ≈ 20 ms
             self.on_enter(self.fsm.state, img)
         self.out = self.control(self.fsm.state, img)

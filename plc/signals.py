@@ -50,6 +50,7 @@ class Estimator:
                                 mm.gear_ratio / mm.drum_radius_m / (1.0 + mm.friction_load_ratio))
                                for mm in (cfg.motors.top, cfg.motors.left, cfg.motors.right)]
         self._tension_alpha = min(1.0, self.period_s / TENSION_FILTER_S)
+        self._current_alpha = min(1.0, self.period_s / self.current_tau_s)
         # forward kinematics from the top and half-plane side encoder lengths (valid while both are taut)
         self.fk_x = self.fk_y = 0.0
         self.fk_valid = False
@@ -99,7 +100,7 @@ class Estimator:
             if p is not None:
                 self.fk_x, self.fk_y = p
         i_top = img.top.current_A
-        self.top_current_filt += (i_top - self.top_current_filt) * min(self.period_s / self.current_tau_s, 1.0)
+        self.top_current_filt += (i_top - self.top_current_filt) * self._current_alpha
         self.top_current_dev = i_top - self.top_current_filt
         self.drive_age_s = max(img.top.age_s, img.left.age_s, img.right.age_s)
         self.drive_fault = img.top.fault or img.left.fault or img.right.fault

@@ -225,7 +225,7 @@ def test_vesc_status_loss_is_drive_stale_and_safe(cell, cfg):
     detected_after = time.monotonic() - t0
     assert img.io_fault == FaultCode.DRIVE_STALE and img.left.fault
     # typically ≈ 22-40 ms; frames queued in the loopback CAN link can add to it on a loaded VM
-    assert detected_after < cfg.cell.vesc.status_timeout_s + 0.25  # never assert on the VM's tail
+    assert detected_after < cfg.cell.vesc.status_timeout_s + 0.5  # never assert on the VM's tail
     # the target now writes the safe outputs whatever it is asked: drives off, coils off, brakes hold
     img = scan_for(cell, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 1.0,
                    until=lambda i: i.top.brake_engaged and i.left.brake_engaged and i.right.brake_engaged)

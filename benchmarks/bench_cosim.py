@@ -14,16 +14,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from plc.app import run_cycle
-from plc.config import load_config
+from plc.app.run import run_cycle
+from plc.config.schema import load_config
 
 
 def breakdown(cfg) -> dict[str, float]:
     """Median µs per scan of each part of the scan, measured in one instrumented loop."""
     from fmu.target import FmuTarget
-    from plc.energy import EnergyMeter
-    from plc.swing import SwingProgram
-    from plc.trace import TraceWriter
+    from plc.record.energy import EnergyMeter
+    from plc.methods.swing import SwingProgram
+    from plc.record.trace import TraceWriter
 
     target = FmuTarget(cfg)
     target.start()

@@ -18,7 +18,7 @@ import time
 
 from pymodbus.client import ModbusTcpClient
 
-from plc.config import load_config
+from plc.config.schema import load_config
 from plc.line.modbus_server import LineServer
 from plc.line.packml import State
 from plc.line.registers import CellStatus

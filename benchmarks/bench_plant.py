@@ -30,8 +30,8 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmu.build import ensure_fmu  # noqa: E402
 from fmu.target import FmuTarget  # noqa: E402
 from fmu.variables import BY_NAME, parameter_values, value_reference  # noqa: E402
-from plc.config import load_config  # noqa: E402
-from plc.image import DriveMode, MotorCommand, OutputImage  # noqa: E402
+from plc.config.schema import load_config  # noqa: E402
+from plc.core.images import DriveMode, MotorCommand, OutputImage  # noqa: E402
 
 OVERRIDES = ["payload.y0=0.5", "payload.x0=-0.3"]
 # every code path busy: top speed loop, side current loops, brakes released, box moving

@@ -21,10 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from test_faults import FAULT_CASES, TASK_STATES, mid_state_s  # noqa: E402
 
 from fmu.target import FmuTarget  # noqa: E402
-from plc.app import RunResult, run_cycle  # noqa: E402
-from plc.config import CellConfig, load_config  # noqa: E402
-from plc.image import MOTORS  # noqa: E402
-from plc.inject import parse_injection  # noqa: E402
+from plc.app.run import RunResult, run_cycle  # noqa: E402
+from plc.config.schema import CellConfig, load_config  # noqa: E402
+from plc.core.images import MOTORS  # noqa: E402
+from plc.runtime.inject import parse_injection  # noqa: E402
 
 
 def _row_metrics(cfg: CellConfig, r: RunResult) -> dict:

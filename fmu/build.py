@@ -10,9 +10,9 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from plc.config import CONFIG_DIR, CellConfig, load_config
+from plc.config.schema import CONFIG_DIR, CellConfig, load_config
 
-from .variables import VARIABLES, Var, parameter_values
+from fmu.variables import VARIABLES, Var, parameter_values
 
 MODEL_IDENTIFIER = "CableRobotPlant"
 SRC_DIR = Path(__file__).resolve().parent / "src"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from plc.config import CellConfig
+from plc.config.schema import CellConfig
 
 MOTORS = ("top", "left", "right")
 

@@ -26,15 +26,15 @@ from pathlib import Path
 
 import can
 
-from plc.config import CellConfig, CellIo
-from plc.faults import FaultCode
-from plc.image import SAFE_OUTPUT, InputImage, MotorFeedback, OutputImage
-from plc.target import Target, TargetError
+from plc.config.schema import CellConfig, CellIo
+from plc.core.faults import FaultCode
+from plc.core.images import SAFE_OUTPUT, InputImage, MotorFeedback, OutputImage
+from plc.core.target import Target, TargetError
 
-from .ads.driver import AdsFeedback, AdsLost, TwinCatAds
-from .camera.udp import CameraReceiver
-from .vesc.driver import VescDriver
-from .virtual_cell import VirtualCell
+from hw.ads.driver import AdsFeedback, AdsLost, TwinCatAds
+from hw.camera.udp import CameraReceiver
+from hw.vesc.driver import VescDriver
+from hw.virtual.rig import VirtualCell
 
 _SIDES = ("left", "right")
 

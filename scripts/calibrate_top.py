@@ -20,9 +20,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from plc.app import run_cycle  # noqa: E402
-from plc.config import load_config  # noqa: E402
-from plc.report import PAPER_TABLE1, PHASES_PTP, PHASES_SWING  # noqa: E402
+from plc.app.run import run_cycle  # noqa: E402
+from plc.config.schema import load_config  # noqa: E402
+from plc.record.report import PAPER_TABLE1, PHASES_PTP, PHASES_SWING  # noqa: E402
 
 # the phases in which the top is driven (in 2-3 and 5-6 of the swing it is braked and switched off)
 FITTED = {"swing": ("1-2", "3-4", "4-5", "6-7"), "ptp": PHASES_PTP}

@@ -24,9 +24,9 @@ import yaml
 from pymodbus.client import ModbusTcpClient
 from waiting import wait_for
 
-from plc.app import write_json_atomic
-from plc.cli import main
-from plc.config import CONFIG_DIR, ConfigError, load_config
+from plc.app.run import write_json_atomic
+from plc.app.cli import main
+from plc.config.schema import CONFIG_DIR, ConfigError, load_config
 from plc.line.modbus_server import LineServer
 from plc.line.packml import State
 from plc.line.registers import IR_COUNT, CellStatus, encode_status
@@ -123,7 +123,7 @@ def test_missing_overlay_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixt
 
 def test_config_error_in_a_subprocess_prints_one_line(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    p = subprocess.run([sys.executable, "-m", "plc.cli", "run", "--quiet", "--out", str(out),
+    p = subprocess.run([sys.executable, "-m", "plc", "run", "--quiet", "--out", str(out),
                         "--set", "scan.period_s=fast"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and p.stdout == ""
     assert p.stderr.strip().splitlines() == [p.stderr.strip()]
@@ -370,7 +370,7 @@ def test_trace_readable_after_sigkill_mid_cycle(tmp_path: Path, blocked: bool) -
     summary.json is absent or complete. The trace flushes every trace_flush_s of wall time (0.05 s here,
     since the FMU runs the whole cycle in well under the default 1 s)."""
     out = tmp_path / "run"
-    args = [sys.executable, "-m", "plc.cli", "run", "--quiet", "--out", str(out), "--set", "scan.trace_flush_s=0.05"]
+    args = [sys.executable, "-m", "plc", "run", "--quiet", "--out", str(out), "--set", "scan.trace_flush_s=0.05"]
     if blocked:
         args += ["--inject", "blocked_scan@6.0+60"]  # the scan sleeps 60 s in the swing
     else:

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from plc.cli import main
+from plc.app.cli import main
 
 
 @pytest.mark.parametrize("override,key", [

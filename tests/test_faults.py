@@ -29,16 +29,16 @@ from dataclasses import dataclass
 import pytest
 
 from fmu.target import FmuTarget
-from plc.app import EXIT_FAULT, EXIT_OK, RunResult, run_cycle
-from plc.config import CellConfig, load_config, load_config_from_tree
-from plc.energy import EnergyMeter
-from plc.faults import FaultCode
-from plc.fsm import TaskState
-from plc.image import MOTORS, SAFE_OUTPUT
-from plc.inject import Injector, parse_injection
-from plc.runtime import ScanRuntime
-from plc.swing import SwingProgram
-from plc.trace import TraceWriter
+from plc.app.run import EXIT_FAULT, EXIT_OK, RunResult, run_cycle
+from plc.config.schema import CellConfig, load_config, load_config_from_tree
+from plc.record.energy import EnergyMeter
+from plc.core.faults import FaultCode
+from plc.program.fsm import TaskState
+from plc.core.images import MOTORS, SAFE_OUTPUT
+from plc.runtime.inject import Injector, parse_injection
+from plc.runtime.scan import ScanRuntime
+from plc.methods.swing import SwingProgram
+from plc.record.trace import TraceWriter
 
 # task states in order, each entered by monitor k and left by monitor k + 1
 TASK_STATES = ("lift", "swing", "drop", "clear", "slide", "place")

@@ -11,9 +11,9 @@ import time
 import pytest
 
 from hw.ads.driver import AdsLost, TwinCatAds
-from hw.ads.emulator import AdsServer, TwinCatEmulator
-from plc.config import load_config
-from plc.image import DriveMode, MotorCommand
+from hw.virtual.ads_emulator import AdsServer, TwinCatEmulator
+from plc.config.schema import load_config
+from plc.core.images import DriveMode, MotorCommand
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,8 @@
 import pytest
 from waiting import wait_until
 
-from hw.camera.udp import DATAGRAM_BYTES, CameraEmulator, CameraReceiver, decode_frame, encode_frame
+from hw.camera.udp import DATAGRAM_BYTES, CameraReceiver, decode_frame, encode_frame
+from hw.virtual.camera_emulator import CameraEmulator
 
 
 @pytest.fixture

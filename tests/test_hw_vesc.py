@@ -10,10 +10,10 @@ from waiting import wait_until
 
 from hw.vesc import codec
 from hw.vesc.driver import VescDriver
-from hw.vesc.emulator import VescEmulator
-from plc.config import VescNode
-from plc.faults import FaultCode
-from plc.image import DriveMode, MotorCommand
+from hw.virtual.vesc_emulator import VescEmulator
+from plc.config.schema import VescNode
+from plc.core.faults import FaultCode
+from plc.core.images import DriveMode, MotorCommand
 
 LEFT = VescNode(controller_id=11, pole_pairs=7, direction=1)
 RIGHT = VescNode(controller_id=12, pole_pairs=7, direction=-1)

@@ -17,15 +17,15 @@ import pyads
 import pytest
 from waiting import wait_until
 
-from hw.ads.ams_server import ADS_TCP_PORT, AmsServer
+from hw.virtual.ams_server import ADS_TCP_PORT, AmsServer
 from hw.ads.driver import AdsLost, TwinCatAds
-from hw.ads.emulator import TwinCatEmulator
+from hw.virtual.ads_emulator import TwinCatEmulator
 from hw.cell_target import CellTarget, virtual_io
-from hw.shm import SeqlockBlock
-from hw.vesc.loopback import CanGateway, LoopbackCanBus
-from plc.config import load_config
-from plc.faults import FaultCode
-from plc.image import DriveMode, MotorCommand, OutputImage
+from hw.virtual.shm import SeqlockBlock
+from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
+from plc.config.schema import load_config
+from plc.core.faults import FaultCode
+from plc.core.images import DriveMode, MotorCommand, OutputImage
 
 TOP_UP = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=150.0, brake_coil=True)  # ≈ 0.09 m/s cable
 SIDE_TAUT = MotorCommand(DriveMode.CURRENT, current_set_A=0.5, brake_coil=True)
@@ -279,8 +279,8 @@ def test_virtual_cell_completes_the_default_task_like_the_fmu_target(cfg, tmp_pa
     """Acceptance (issue 6): the swing task through the real drivers and protocols, paced in real
     time, completes within 3 mm with total energy within 10 % of the FMU target's run of the same
     config (both at the virtual cell's scan period, cell.virtual.scan_period_s)."""
-    from plc.app import run_cycle, scan_config_for
-    from plc.config import load_config_from_tree
+    from plc.app.run import run_cycle, scan_config_for
+    from plc.config.schema import load_config_from_tree
 
     # this test is about the protocols and the energy, not the watchdog: a 200 ms sensitivity rides
     # out the shared VM's scheduling tail (the watchdog itself is tested in test_runtime/test_faults)

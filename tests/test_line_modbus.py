@@ -18,8 +18,8 @@ from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusIOException
 from waiting import wait_for
 
-from plc.config import CellConfig, load_config
-from plc.faults import FaultCode
+from plc.config.schema import CellConfig, load_config
+from plc.core.faults import FaultCode
 from plc.line.modbus_server import LineServer, LineServerError
 from plc.line.packml import Command, PackML, State
 from plc.line.registers import (

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from plc.faults import FaultCode
+from plc.core.faults import FaultCode
 from plc.line.packml import ACTING_STATES, TRANSITIONS, Command, PackML, State
 
 SC = "SC"  # state_complete()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from plc.config import load_config
+from plc.config.schema import load_config
 from plc.line.packml import State
 from plc.line.registers import (
     HR_COUNT,

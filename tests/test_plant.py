@@ -25,8 +25,8 @@ from fmpy.validation import validate_fmu
 from fmu.build import MODEL_IDENTIFIER
 from fmu.target import FmuTarget
 from fmu.variables import parameter_values, value_reference
-from plc.config import load_config
-from plc.image import MOTORS, DriveMode, MotorCommand, OutputImage
+from plc.config.schema import load_config
+from plc.core.images import MOTORS, DriveMode, MotorCommand, OutputImage
 
 DT = 1e-3  # communication step [s] (scan.period_s)
 HOLD = MotorCommand()  # drive disabled, coil off: the normally-on brake holds
@@ -525,7 +525,7 @@ def test_bad_input_is_refused_not_a_crash(fmu_path):
     finally:
         raw.close()
     # through the FMU target the refusal surfaces as an error naming the reason
-    from plc.target import TargetError
+    from plc.core.target import TargetError
 
     target = FmuTarget(load_config(overrides=["payload.y0=0.5"]), fmu_path)
     target.start()

@@ -6,10 +6,10 @@ import json
 
 import pytest
 
-from plc.app import compare_runs, run_cycle
-from plc.config import load_config
-from plc.ptp import PtpError, PtpProgram
-from plc.report import PAPER_TOTAL
+from plc.app.run import compare_runs, run_cycle
+from plc.config.schema import load_config
+from plc.methods.ptp import PtpError, PtpProgram
+from plc.record.report import PAPER_TOTAL
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +111,7 @@ def test_set_applies_to_both_methods(tmp_path):
 
 
 def test_ptp_standalone_run_scales_to_the_swing_time(tmp_path):
-    from plc.cli import main
+    from plc.app.cli import main
 
     assert main(["run", "--controller", "ptp", "--out", str(tmp_path / "p"), "--quiet"]) == 0
     s = json.loads((tmp_path / "p" / "summary.json").read_text())

@@ -22,13 +22,13 @@ from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 from waiting import wait_for as _wait_for
 
-from plc.app import run_cycle
-from plc.config import CellConfig, load_config
-from plc.faults import FaultCode
-from plc.image import DriveMode
+from plc.app.run import run_cycle
+from plc.config.schema import CellConfig, load_config
+from plc.core.faults import FaultCode
+from plc.core.images import DriveMode
 from plc.line.packml import Command, State
 from plc.line.registers import HR_CONTROLLER, HR_LINE_HEARTBEAT, IR_COUNT, CellStatus, decode_status
-from plc.serve import STATE_FILE, ServeApp, ServeOptions
+from plc.app.serve import STATE_FILE, ServeApp, ServeOptions
 
 UNIT = 1
 PACE = 20.0
@@ -409,7 +409,7 @@ def test_modbus_flood_does_not_stall_the_scan(served, cfg: CellConfig, reference
 # -- the CLI verb as a subprocess ------------------------------------------------------------------
 def _spawn(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, tuple[str, int]]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "plc.cli", "serve", "--pace", str(PACE), "--modbus", "127.0.0.1:0",
+        [sys.executable, "-m", "plc", "serve", "--pace", str(PACE), "--modbus", "127.0.0.1:0",
          "--state-dir", str(tmp_path / "cli"), *extra],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
@@ -464,7 +464,7 @@ def test_cli_serve_sigterm_is_a_clean_stop(tmp_path: Path) -> None:
 
 
 def test_cli_serve_bad_modbus_address_exits_2(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "plc.cli", "serve", "--modbus", "nohostport"], cwd=REPO,
+    r = subprocess.run([sys.executable, "-m", "plc", "serve", "--modbus", "nohostport"], cwd=REPO,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--modbus" in r.stderr
 

@@ -8,9 +8,9 @@ import math
 import pytest
 
 from fmu.target import FmuTarget
-from plc.app import run_cycle
-from plc.config import load_config
-from plc.fsm import TaskState
+from plc.app.run import run_cycle
+from plc.config.schema import load_config
+from plc.program.fsm import TaskState
 
 REQUIRED_SUMMARY = ("controller", "target", "completed", "sim_time_s", "wall_time_s", "scans", "scan_period_s",
                     "target_position", "final_position", "placement_error_mm", "monitors", "energy_J", "scan",
@@ -141,7 +141,7 @@ def test_program_ends_in_done_with_every_brake_holding(default_run):
 
 
 def test_forward_kinematics_round_trip():
-    from plc.kinematics import LEFT, RIGHT, TOP, Geometry
+    from plc.control.kinematics import LEFT, RIGHT, TOP, Geometry
 
     geo = Geometry.from_config(load_config())
     for x, y in ((-0.3, 0.1), (-0.3, 0.5), (0.25, 0.3), (0.05, 0.45)):
@@ -154,7 +154,7 @@ def test_forward_kinematics_round_trip():
 def test_encoder_forward_kinematics_tracks_the_box_while_the_cables_are_taut(monkeypatch):
     """In the lift (top and left taut) the encoder FK agrees with the plant's truth within the cables'
     elastic stretch (a few mm), with no camera latency."""
-    import plc.signals as signals
+    import plc.program.estimator as signals
 
     seen: list[tuple[float, float, float]] = []
     update = signals.Estimator.update

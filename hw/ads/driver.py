@@ -27,8 +27,8 @@ from pyads.errorcodes import ERROR_CODES
 from pyads.pyads_ex import _adsDLL as _ads_dll
 from pyads.pyads_ex import adsGetSymbolInfo
 
-from plc.config import AdsLink
-from plc.image import DriveMode, MotorCommand
+from plc.config.schema import AdsLink
+from plc.core.images import DriveMode, MotorCommand
 
 ADS_ERRORS = (pyads.ADSError, OSError, KeyError)  # KeyError: pyads' error-code table on odd codes
 

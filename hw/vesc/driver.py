@@ -21,11 +21,11 @@ from typing import NamedTuple
 
 import can
 
-from plc.config import VescNode
-from plc.faults import FaultCode
-from plc.image import DriveMode, MotorCommand
+from plc.config.schema import VescNode
+from plc.core.faults import FaultCode
+from plc.core.images import DriveMode, MotorCommand
 
-from . import codec
+from hw.vesc import codec
 
 
 # records built per scan or per frame are NamedTuples, as plc/image.py's: ≈ 3× cheaper than frozen dataclasses

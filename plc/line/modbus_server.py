@@ -28,7 +28,7 @@ from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 from pymodbus.transport import ModbusProtocol
 
-from plc.config import CellConfig
+from plc.config.schema import CellConfig
 from plc.line.packml import Command, State
 from plc.line.registers import (
     HR_COMMAND,

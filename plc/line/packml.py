@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from types import MappingProxyType
 
-from plc.faults import FaultCode
+from plc.core.faults import FaultCode
 
 
 class State(IntEnum):

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from collections import deque
 
-from .config import CellConfig
-from .image import InputImage
-from .kinematics import Geometry
+from plc.config.schema import CellConfig
+from plc.core.images import InputImage
+from plc.control.kinematics import Geometry
 
 VELOCITY_WINDOW_FRAMES = 4  # 27 ms at 150 Hz: 1 mm quantisation → ±0.04 m/s
 TENSION_FILTER_S = 0.02  # current ripple and PI transients average out; a real overload lasts longer

@@ -6,8 +6,8 @@ import re
 import time
 from dataclasses import dataclass
 
-from .image import MOTORS
-from .target import Target
+from plc.core.images import MOTORS
+from plc.core.target import Target
 
 PLANT_KINDS = ("camera_dropout", "drive_fault", "cable_slack")  # in the plant (FMU inputs)
 IO_KINDS = ("stale_can", "ads_disconnect")  # in the I/O of the virtual or real cell

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .config import CellConfig
-from .faults import FaultCode
-from .fsm import Fsm, TaskState
-from .image import SAFE_OUTPUT, DriveMode, InputImage, MotorCommand, MotorFeedback, OutputImage
-from .kinematics import Geometry
-from .monitors import Firing, Monitor, MonitorBank
-from .signals import Estimator
+from plc.config.schema import CellConfig
+from plc.core.faults import FaultCode
+from plc.program.fsm import Fsm, TaskState
+from plc.core.images import SAFE_OUTPUT, DriveMode, InputImage, MotorCommand, MotorFeedback, OutputImage
+from plc.control.kinematics import Geometry
+from plc.program.monitors import Firing, Monitor, MonitorBank
+from plc.program.estimator import Estimator
 
 ALL_STATES = frozenset(s for s in TaskState if s not in (TaskState.FAULT, TaskState.DONE))
 FK_AGREE_M = 0.02  # encoder FK is used only while it agrees with the camera this well

@@ -15,10 +15,10 @@ import math
 
 import can
 
-from plc.config import VescNode
-from plc.image import DriveMode, MotorCommand
+from plc.config.schema import VescNode
+from plc.core.images import DriveMode, MotorCommand
 
-from . import codec
+from hw.vesc import codec
 
 MIN_CURRENT_A = 0.05  # firmware cc_min_current: a smaller current command releases the motor
 

@@ -26,10 +26,10 @@ import time
 from pyads import constants
 from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 
-from plc.config import AdsVariables
-from plc.image import DriveMode, MotorCommand
+from plc.config.schema import AdsVariables
+from plc.core.images import DriveMode, MotorCommand
 
-from .ams_server import ADS_TCP_PORT, AmsServer, AmsVariable
+from hw.virtual.ams_server import ADS_TCP_PORT, AmsServer, AmsVariable
 
 
 class _LockedHandler(AdvancedHandler):

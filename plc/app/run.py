@@ -12,16 +12,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .config import CellConfig
-from .energy import EnergyMeter
-from .faults import FaultCode
-from .fsm import TaskState
-from .image import MOTORS
-from .inject import InjectError, Injection, Injector, check_injections, parse_injection
-from .program import Program
-from .runtime import ScanRuntime, ScanStats
-from .target import Target, TargetError
-from .trace import TraceWriter
+from plc.config.schema import CellConfig
+from plc.record.energy import EnergyMeter
+from plc.core.faults import FaultCode
+from plc.program.fsm import TaskState
+from plc.core.images import MOTORS
+from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injection
+from plc.program.frame import Program
+from plc.runtime.scan import ScanRuntime, ScanStats
+from plc.core.target import Target, TargetError
+from plc.record.trace import TraceWriter
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
 POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held
@@ -30,11 +30,11 @@ PACED_TRACE_ROWS_PER_SCAN = 20  # ≈ 0.4 ms of formatting: a second's rows go o
 
 def make_program(cfg: CellConfig, controller: str, ptp_total_s: float | None = None) -> Program:
     if controller == "swing":
-        from .swing import SwingProgram
+        from plc.methods.swing import SwingProgram
 
         return SwingProgram(cfg)
     if controller == "ptp":
-        from .ptp import PtpProgram
+        from plc.methods.ptp import PtpProgram
 
         return PtpProgram(cfg, total_time_s=ptp_total_s)
     raise ValueError(f"unknown controller {controller!r}")
@@ -148,7 +148,7 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
     result = RunResult(summary, trace, program, meter, stats, out_dir)
     if out_dir is not None:
         write_json_atomic(out_dir / "summary.json", summary)
-        from .report import write_run_report
+        from plc.record.report import write_run_report
 
         write_run_report(out_dir, summary, trace)
     return result
@@ -300,7 +300,7 @@ def run_command(cfg: CellConfig, args) -> int:
     out = args.out or Path("runs") / f"{args.controller}-{args.target}"
     ptp_total = None
     if args.controller == "ptp":
-        from .ptp import PtpError
+        from plc.methods.ptp import PtpError
 
         try:
             ptp_total = reference_swing_time(cfg)
@@ -333,7 +333,7 @@ def run_command(cfg: CellConfig, args) -> int:
 def scan_config_for(cfg: CellConfig, target_kind: str, quiet: bool = True) -> CellConfig:
     """The virtual cell scans at cell.virtual.scan_period_s (its Python protocol stack cannot hold
     1 ms on a small VM); every other target keeps scan.period_s."""
-    from .config import load_config_from_tree
+    from plc.config.schema import load_config_from_tree
 
     if target_kind != "virtual" or cfg.cell.virtual.scan_period_s == cfg.scan.period_s:
         return cfg
@@ -354,8 +354,8 @@ def reference_swing_time(cfg: CellConfig) -> float:
 def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
                  sweep_masses: tuple[float, ...] = ()) -> dict:
     """Swing then PTP (scaled to the swing's task time) on one config; optional payload sweep."""
-    from .config import load_config_from_tree
-    from .report import write_comparison
+    from plc.config.schema import load_config_from_tree
+    from plc.record.report import write_comparison
 
     out.mkdir(parents=True, exist_ok=True)
     swing = run_cycle(cfg, "swing", "fmu", out / "swing", progress=progress)
@@ -395,6 +395,6 @@ def compare_command(cfg: CellConfig, args) -> int:
 
 
 def serve_command(cfg: CellConfig, args) -> int:
-    from .serve import serve
+    from plc.app.serve import serve
 
     return serve(cfg, args)

@@ -3,13 +3,13 @@ and fine positioning by contact. Monitors (1)–(7) end the states; controllers 
 
 from __future__ import annotations
 
-from .controllers import Segment, cartesian
-from .fsm import TaskState as S
-from .image import InputImage, OutputImage
-from .kinematics import LEFT, RIGHT, TOP
-from .monitors import Monitor
-from .profiles import Trapezoid
-from .program import FREE, HELD, Program, brake_then_off, current, release_then, velocity
+from plc.control.cartesian import Segment, cartesian
+from plc.program.fsm import TaskState as S
+from plc.core.images import InputImage, OutputImage
+from plc.control.kinematics import LEFT, RIGHT, TOP
+from plc.program.monitors import Monitor
+from plc.control.profiles import Trapezoid
+from plc.program.frame import FREE, HELD, Program, brake_then_off, current, release_then, velocity
 
 
 def _states(*s: S) -> frozenset[int]:

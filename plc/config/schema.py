@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 DEFAULT_FILES = ("robot.yaml", "task.yaml", "line.yaml", "cell.yaml")
 
 CONTACT_TOLERANCE_M = 0.005  # task.target_x may differ this much from the neighbour-contact position

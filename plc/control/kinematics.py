@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .config import CellConfig
+from plc.config.schema import CellConfig
 
 TOP, LEFT, RIGHT = 0, 1, 2
 NAMES = ("top", "left", "right")

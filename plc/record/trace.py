@@ -13,7 +13,7 @@ import threading
 import time
 from pathlib import Path
 
-from .image import INPUT_COLUMNS, OUTPUT_COLUMNS, InputImage, OutputImage, input_row, output_row
+from plc.core.images import INPUT_COLUMNS, OUTPUT_COLUMNS, InputImage, OutputImage, input_row, output_row
 
 
 class TraceWriter:

@@ -3,8 +3,8 @@ brake coil energy from the coil commands and the coil power. Measured signals on
 
 from __future__ import annotations
 
-from .config import CellConfig
-from .image import MOTORS, InputImage, OutputImage
+from plc.config.schema import CellConfig
+from plc.core.images import MOTORS, InputImage, OutputImage
 
 
 class EnergyMeter:

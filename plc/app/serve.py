@@ -45,7 +45,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from .app import (
+from plc.app.run import (
     EXIT_CONFIG,
     EXIT_FAILED,
     EXIT_OK,
@@ -55,18 +55,18 @@ from .app import (
     scan_config_for,
     write_json_atomic,
 )
-from .config import CellConfig, ConfigError, load_config_from_tree
-from .energy import EnergyMeter
-from .faults import FaultCode
-from .fsm import TaskState
-from .image import SAFE_COMMAND, SAFE_OUTPUT, DriveMode, InputImage, OutputImage
-from .inject import InjectError, Injection, Injector, parse_injection
-from .line.modbus_server import LineServer, LineServerError
-from .line.packml import Command, PackML, State
-from .line.registers import M_PER_01MM, CellStatus, LineCommands
-from .program import FaultRecord, Program, brake_then_off, release_then, velocity
-from .runtime import ScanRuntime, ScanStats
-from .target import Target, TargetError
+from plc.config.schema import CellConfig, ConfigError, load_config_from_tree
+from plc.record.energy import EnergyMeter
+from plc.core.faults import FaultCode
+from plc.program.fsm import TaskState
+from plc.core.images import SAFE_COMMAND, SAFE_OUTPUT, DriveMode, InputImage, OutputImage
+from plc.runtime.inject import InjectError, Injection, Injector, parse_injection
+from plc.line.modbus_server import LineServer, LineServerError
+from plc.line.packml import Command, PackML, State
+from plc.line.registers import M_PER_01MM, CellStatus, LineCommands
+from plc.program.frame import FaultRecord, Program, brake_then_off, release_then, velocity
+from plc.runtime.scan import ScanRuntime, ScanStats
+from plc.core.target import Target, TargetError
 
 STATE_FILE = "line_state.json"
 DEFAULT_STATE_DIR = Path("runs") / "serve"

@@ -6,8 +6,8 @@ import bisect
 import json
 from pathlib import Path
 
-from .image import MOTORS
-from .trace import TraceWriter
+from plc.core.images import MOTORS
+from plc.record.trace import TraceWriter
 
 PHASES_SWING = ("1-2", "2-3", "3-4", "4-5", "5-6", "6-7")
 PHASES_PTP = ("1-2", "2-3", "3-5", "5-6", "6-7")
@@ -186,7 +186,7 @@ def write_comparison(out: Path, cfg, swing: dict, ptp: dict, sweep: list[dict] |
                   "paper": {"swing_total_J": PAPER_TOTAL["swing"], "ptp_total_J": PAPER_TOTAL["ptp"],
                             "savings_percent": round(100 * (1 - PAPER_TOTAL["swing"] / PAPER_TOTAL["ptp"]), 2)},
                   "mass_sweep": sweep or []}
-    from .app import write_json_atomic
+    from plc.app.run import write_json_atomic
 
     write_json_atomic(out / "comparison.json", comparison)
     _comparison_plots(out)

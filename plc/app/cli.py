@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .config import ConfigError, load_config
+from plc.config.schema import ConfigError, load_config
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
 
@@ -74,15 +74,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cablecell: config error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     if args.command == "run":
-        from .app import run_command
+        from plc.app.run import run_command
 
         return run_command(cfg, args)
     if args.command == "compare":
-        from .app import compare_command
+        from plc.app.run import compare_command
 
         return compare_command(cfg, args)
     if args.command == "serve":
-        from .app import serve_command
+        from plc.app.run import serve_command
 
         return serve_command(cfg, args)
     return EXIT_FAILED

@@ -16,12 +16,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .energy import EnergyMeter
-from .faults import FaultCode
-from .image import SAFE_OUTPUT, OutputImage
-from .program import Program
-from .target import Target, TargetError
-from .trace import TraceWriter
+from plc.record.energy import EnergyMeter
+from plc.core.faults import FaultCode
+from plc.core.images import SAFE_OUTPUT, OutputImage
+from plc.program.frame import Program
+from plc.core.target import Target, TargetError
+from plc.record.trace import TraceWriter
 
 
 @dataclass
@@ -91,7 +91,7 @@ class ScanRuntime:
         self.target_error = exc
         self.program.request_fault(FaultCode(exc.code))
         if self.program.fault is None:
-            from .program import FaultRecord
+            from plc.program.frame import FaultRecord
 
             self.program.fault = FaultRecord(FaultCode(exc.code), self.k * self.period_s,
                                              self.program.state, 0.0)

@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import math
 
-from .config import CellConfig
-from .controllers import Segment, cartesian
-from .fsm import TaskState as S
-from .image import OutputImage
-from .kinematics import TOP
-from .monitors import Monitor
-from .profiles import Trapezoid, trapezoid_for_duration
-from .program import Program, brake_then_off, velocity
+from plc.config.schema import CellConfig
+from plc.control.cartesian import Segment, cartesian
+from plc.program.fsm import TaskState as S
+from plc.core.images import OutputImage
+from plc.control.kinematics import TOP
+from plc.program.monitors import Monitor
+from plc.control.profiles import Trapezoid, trapezoid_for_duration
+from plc.program.frame import Program, brake_then_off, velocity
 
 ARRIVE_TOLERANCE_M = 0.003  # a segment ends when its profile has run out and the camera agrees
 

@@ -48,16 +48,16 @@ import can
 
 from fmu.build import ensure_fmu
 from fmu.target import TRUTH_BOOL, TRUTH_REAL, FmuTarget
-from plc.config import CellConfig, CellIo
-from plc.image import MOTORS, MotorCommand, OutputImage
-from plc.runtime import percentile_us
+from plc.config.schema import CellConfig, CellIo
+from plc.core.images import MOTORS, MotorCommand, OutputImage
+from plc.runtime.scan import percentile_us
 
-from .ads.ams_server import AmsServer
-from .ads.emulator import AdsServer, TwinCatEmulator
-from .camera.udp import CameraEmulator
-from .shm import SeqlockBlock
-from .vesc.emulator import VescEmulator
-from .vesc.loopback import CanGateway, LoopbackCanBus
+from hw.virtual.ams_server import AmsServer
+from hw.virtual.ads_emulator import AdsServer, TwinCatEmulator
+from hw.virtual.camera_emulator import CameraEmulator
+from hw.virtual.shm import SeqlockBlock
+from hw.virtual.vesc_emulator import VescEmulator
+from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
 
 TRUTH_NAMES = TRUTH_REAL + TRUTH_BOOL
 # layout of the shared block: these, then the truth row

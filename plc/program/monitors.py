@@ -9,8 +9,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .iec import TON
-from .signals import Estimator
+from plc.core.iec import TON
+from plc.program.estimator import Estimator
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
-from .image import InputImage, OutputImage
+from plc.core.images import InputImage, OutputImage
 
 
 class TargetError(RuntimeError):

@@ -1,0 +1,1 @@
+"""What a run leaves behind: energy meter, trace, summary, report and plots."""

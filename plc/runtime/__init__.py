@@ -1,0 +1,1 @@
+"""The scan cycle: read -> scan -> record -> write, co-simulated or paced, watchdog, fault injection."""

@@ -21,8 +21,8 @@ from plc.config.schema import load_config
 def breakdown(cfg) -> dict[str, float]:
     """Median µs per scan of each part of the scan, measured in one instrumented loop."""
     from fmu.target import FmuTarget
-    from plc.record.energy import EnergyMeter
     from plc.methods.swing import SwingProgram
+    from plc.record.energy import EnergyMeter
     from plc.record.trace import TraceWriter
 
     target = FmuTarget(cfg)

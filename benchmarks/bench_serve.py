@@ -28,13 +28,13 @@ from pymodbus.client import ModbusTcpClient
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from plc.app.run import make_program, make_target  # noqa: E402
+from plc.app.serve import ServeApp, ServeOptions, _bounded_stats  # noqa: E402
 from plc.config.schema import CellConfig, load_config  # noqa: E402
-from plc.record.energy import EnergyMeter  # noqa: E402
 from plc.line.packml import Command, State  # noqa: E402
 from plc.line.registers import HR_LINE_HEARTBEAT, IR_COUNT, IR_STATE  # noqa: E402
-from plc.runtime.scan import ScanRuntime, ScanStats  # noqa: E402
-from plc.app.serve import ServeApp, ServeOptions, _bounded_stats  # noqa: E402
+from plc.record.energy import EnergyMeter  # noqa: E402
 from plc.record.trace import TraceWriter  # noqa: E402
+from plc.runtime.scan import ScanRuntime, ScanStats  # noqa: E402
 
 UNIT = 1
 

@@ -23,11 +23,11 @@ controller:
   creep_speed_m_s: 0.02       # [m/s] after the lift profile, until the camera sees h_d (cable stretch)
   tension_current_A: 0.30     # [A] side motor reel-in current just above static friction (0.1 A): ≈ 6 N on the cable
   swing_tension_current_A: 0.50  # [A] far-side reel-in current during the swing (≈ 11 N at the cable): taut at the apex, apex ≈ 0.32 m
-  apex_speed_m_s: 0.03        # [m/s] monitor 3: horizontal speed below this after the swing has been faster
   drop_band_m: 0.015          # [m] width of the brake band above the drop x
   brake_min_dwell_s: 0.060    # [s] a brake command is held at least this long (its delays plus margin; wear)
   slack_brake_m: 0.08          # [m] beyond the paper: the left brake holds while its cable hangs slack by more than this
   drop_payout_factor: 3.0    # brake again once the right cable pays out this much faster than a straight descent needs
+  drop_payout_margin_m_s: 0.02  # [m/s] ... plus this (the encoder speed's noise at a standstill)
   drop_offset_m: 0.06         # [m] drop x = target_x + this: lands clear of the neighbour
   impact_current_A: 0.025     # [A] monitor 4/7: top current step (vs its filtered value) that means impact
   impact_filter_s: 0.10       # [s] time constant of that filter
@@ -37,6 +37,26 @@ controller:
   contact_speed_m_s: 0.01     # [m/s] ... below this speed
   place_speed_m_s: 0.05       # [m/s] final descent along the neighbour
   ground_margin_m: 0.004      # [m] ground contact expected when the box bottom is within this
+
+monitors:                     # thresholds of the task monitors (1)-(7) and the PTP's arrivals
+  lift_height_tolerance_m: 0.003  # [m] (2) fires this close below h_d: camera quantisation (1 mm) + cable stretch
+  apex_min_time_s: 0.3        # [s] (3) not before: at the swing's start the speeds are still noise
+  apex_min_travel_m: 0.2      # [m] (3) ... nor before the box has travelled this far from where the swing began
+  apex_far_reel_speed_rad_s: 50.0  # [rad/s] (3) the far cable counts as stopped only after reeling in this fast
+                              #   (≈ 0.03 m/s of cable at 8 mm / 15:1): a taut cable that never reeled says nothing
+  apex_turn_back_m: 0.002     # [m] (3) or: x this far back from its maximum (two camera pixels)
+  impact_window_m: 0.010      # [m] (4) a top current step is an impact only with the box this near the ground (task knowledge)
+  ground_camera_margin_m: 0.002  # [m] (6)/(7) box bottom within ground_margin_m plus this (two pixels) is "on the ground"
+  still_speed_m_s: 0.02       # [m/s] (4)/(7) camera: the box counts as settled below this vertical speed
+  drop_ground_hold_s: 0.05    # [s] (4) camera fallback: settled on the ground this long
+  place_ground_hold_s: 0.1    # [s] (7) camera fallback: settled on the ground this long
+  contact_window_m: 0.01      # [m] (6) motion stopped counts as contact only within this of the target x
+  contact_min_time_s: 0.1     # [s] (6) not before: the slide starts from rest
+  airborne_m: 0.02            # [m] cables carry the box (slack check) once its bottom is this far above the ground
+  arrive_tolerance_m: 0.003   # [m] PTP: a segment ends when the camera is this close to its end point
+  fk_agree_m: 0.02            # [m] encoder forward kinematics is used while it agrees with the camera this well
+  expected_state_s: 2.0       # [s] expected duration of a state without a profile (state timeout basis)
+  expected_done_s: 0.2        # [s] ... of Done: the brakes engage in ≈ 20 ms
 
 ptp:
   accel_fraction: 0.25        # fraction of each segment's time spent accelerating (and decelerating)

@@ -10,9 +10,8 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from plc.config.schema import CONFIG_DIR, CellConfig, load_config
-
 from fmu.variables import VARIABLES, Var, parameter_values
+from plc.config.schema import CONFIG_DIR, CellConfig, load_config
 
 MODEL_IDENTIFIER = "CableRobotPlant"
 SRC_DIR = Path(__file__).resolve().parent / "src"

@@ -16,13 +16,12 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.logging import addLoggerProxy
 
+from fmu.build import ensure_fmu
+from fmu.variables import BY_NAME, VARIABLES, parameter_values, value_reference
 from plc.config.schema import CellConfig
 from plc.core.faults import FaultCode
 from plc.core.images import MOTORS, InputImage, MotorFeedback, OutputImage
 from plc.core.target import Target, TargetError
-
-from fmu.build import ensure_fmu
-from fmu.variables import BY_NAME, VARIABLES, parameter_values, value_reference
 
 _IN_REAL = tuple(f"{m}.{f}" for m in MOTORS for f in ("current_set", "speed_set"))
 _IN_INT = tuple(f"{m}.mode" for m in MOTORS)

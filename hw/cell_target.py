@@ -26,15 +26,14 @@ from pathlib import Path
 
 import can
 
-from plc.config.schema import CellConfig, CellIo
-from plc.core.faults import FaultCode
-from plc.core.images import SAFE_OUTPUT, InputImage, MotorFeedback, OutputImage
-from plc.core.target import Target, TargetError
-
 from hw.ads.driver import AdsFeedback, AdsLost, TwinCatAds
 from hw.camera.udp import CameraReceiver
 from hw.vesc.driver import VescDriver
 from hw.virtual.rig import VirtualCell
+from plc.config.schema import CellConfig, CellIo
+from plc.core.faults import FaultCode
+from plc.core.images import SAFE_OUTPUT, InputImage, MotorFeedback, OutputImage
+from plc.core.target import Target, TargetError
 
 _SIDES = ("left", "right")
 

@@ -24,8 +24,8 @@ import yaml
 from pymodbus.client import ModbusTcpClient
 from waiting import wait_for
 
-from plc.app.run import write_json_atomic
 from plc.app.cli import main
+from plc.app.run import write_json_atomic
 from plc.config.schema import CONFIG_DIR, ConfigError, load_config
 from plc.line.modbus_server import LineServer
 from plc.line.packml import State

@@ -31,14 +31,14 @@ import pytest
 from fmu.target import FmuTarget
 from plc.app.run import EXIT_FAULT, EXIT_OK, RunResult, run_cycle
 from plc.config.schema import CellConfig, load_config, load_config_from_tree
-from plc.record.energy import EnergyMeter
 from plc.core.faults import FaultCode
-from plc.program.fsm import TaskState
 from plc.core.images import MOTORS, SAFE_OUTPUT
+from plc.methods.swing import SwingProgram
+from plc.program.fsm import TaskState
+from plc.record.energy import EnergyMeter
+from plc.record.trace import TraceWriter
 from plc.runtime.inject import Injector, parse_injection
 from plc.runtime.scan import ScanRuntime
-from plc.methods.swing import SwingProgram
-from plc.record.trace import TraceWriter
 
 # task states in order, each entered by monitor k and left by monitor k + 1
 TASK_STATES = ("lift", "swing", "drop", "clear", "slide", "place")

@@ -17,12 +17,12 @@ import pyads
 import pytest
 from waiting import wait_until
 
-from hw.virtual.ams_server import ADS_TCP_PORT, AmsServer
 from hw.ads.driver import AdsLost, TwinCatAds
-from hw.virtual.ads_emulator import TwinCatEmulator
 from hw.cell_target import CellTarget, virtual_io
-from hw.virtual.shm import SeqlockBlock
+from hw.virtual.ads_emulator import TwinCatEmulator
+from hw.virtual.ams_server import ADS_TCP_PORT, AmsServer
 from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
+from hw.virtual.shm import SeqlockBlock
 from plc.config.schema import load_config
 from plc.core.faults import FaultCode
 from plc.core.images import DriveMode, MotorCommand, OutputImage

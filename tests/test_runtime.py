@@ -6,9 +6,9 @@ import pytest
 
 from plc.app.run import run_cycle
 from plc.config.schema import load_config
+from plc.control.profiles import Trapezoid, trapezoid_for_duration
 from plc.core.iec import F_TRIG, R_TRIG, TON
 from plc.runtime.inject import InjectError, parse_injection
-from plc.control.profiles import Trapezoid, trapezoid_for_duration
 
 
 def test_r_trig_and_f_trig_fire_once_per_edge():
@@ -49,10 +49,10 @@ def test_master_time_is_k_times_period_never_accumulated():
 def test_paced_mode_keeps_deadlines_and_counts_lateness():
     """Paced at 20× real time on the FMU target: lateness is measured; no assertion on the VM's tail."""
     from fmu.target import FmuTarget
-    from plc.record.energy import EnergyMeter
-    from plc.runtime.scan import ScanRuntime
     from plc.methods.swing import SwingProgram
+    from plc.record.energy import EnergyMeter
     from plc.record.trace import TraceWriter
+    from plc.runtime.scan import ScanRuntime
 
     cfg = load_config()
     target = FmuTarget(cfg)
@@ -72,11 +72,11 @@ def test_paced_mode_keeps_deadlines_and_counts_lateness():
 
 def test_blocked_scan_trips_the_watchdog_and_reaches_the_safe_state():
     from fmu.target import FmuTarget
+    from plc.methods.swing import SwingProgram
     from plc.record.energy import EnergyMeter
+    from plc.record.trace import TraceWriter
     from plc.runtime.inject import Injector
     from plc.runtime.scan import ScanRuntime
-    from plc.methods.swing import SwingProgram
-    from plc.record.trace import TraceWriter
 
     cfg = load_config()
     target = FmuTarget(cfg)

@@ -23,12 +23,12 @@ from pymodbus.exceptions import ModbusException
 from waiting import wait_for as _wait_for
 
 from plc.app.run import run_cycle
+from plc.app.serve import STATE_FILE, ServeApp, ServeOptions
 from plc.config.schema import CellConfig, load_config
 from plc.core.faults import FaultCode
 from plc.core.images import DriveMode
 from plc.line.packml import Command, State
 from plc.line.registers import HR_CONTROLLER, HR_LINE_HEARTBEAT, IR_COUNT, CellStatus, decode_status
-from plc.app.serve import STATE_FILE, ServeApp, ServeOptions
 
 UNIT = 1
 PACE = 20.0

@@ -21,11 +21,10 @@ from typing import NamedTuple
 
 import can
 
+from hw.vesc import codec
 from plc.config.schema import VescNode
 from plc.core.faults import FaultCode
 from plc.core.images import DriveMode, MotorCommand
-
-from hw.vesc import codec
 
 
 # records built per scan or per frame are NamedTuples, as plc/image.py's: ≈ 3× cheaper than frozen dataclasses

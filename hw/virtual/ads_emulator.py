@@ -26,10 +26,9 @@ import time
 from pyads import constants
 from pyads.testserver import AdsTestServer, AdvancedHandler, PLCVariable
 
+from hw.virtual.ams_server import ADS_TCP_PORT, AmsServer, AmsVariable
 from plc.config.schema import AdsVariables
 from plc.core.images import DriveMode, MotorCommand
-
-from hw.virtual.ams_server import ADS_TCP_PORT, AmsServer, AmsVariable
 
 
 class _LockedHandler(AdvancedHandler):

@@ -48,16 +48,15 @@ import can
 
 from fmu.build import ensure_fmu
 from fmu.target import TRUTH_BOOL, TRUTH_REAL, FmuTarget
-from plc.config.schema import CellConfig, CellIo
-from plc.core.images import MOTORS, MotorCommand, OutputImage
-from plc.runtime.scan import percentile_us
-
-from hw.virtual.ams_server import AmsServer
 from hw.virtual.ads_emulator import AdsServer, TwinCatEmulator
+from hw.virtual.ams_server import AmsServer
 from hw.virtual.camera_emulator import CameraEmulator
+from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
 from hw.virtual.shm import SeqlockBlock
 from hw.virtual.vesc_emulator import VescEmulator
-from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
+from plc.config.schema import CellConfig, CellIo
+from plc.core.images import MOTORS, MotorCommand, OutputImage
+from plc.core.stats import percentile_us
 
 TRUTH_NAMES = TRUTH_REAL + TRUTH_BOOL
 # layout of the shared block: these, then the truth row

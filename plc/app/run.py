@@ -13,15 +13,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from plc.config.schema import CellConfig
-from plc.record.energy import EnergyMeter
 from plc.core.faults import FaultCode
-from plc.program.fsm import TaskState
 from plc.core.images import MOTORS
-from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injection
-from plc.program.frame import Program
-from plc.runtime.scan import ScanRuntime, ScanStats
 from plc.core.target import Target, TargetError
+from plc.program.frame import Program
+from plc.program.fsm import TaskState
+from plc.record.energy import EnergyMeter
 from plc.record.trace import TraceWriter
+from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injection
+from plc.runtime.scan import ScanRuntime, ScanStats
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
 POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held

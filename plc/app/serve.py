@@ -56,17 +56,19 @@ from plc.app.run import (
     write_json_atomic,
 )
 from plc.config.schema import CellConfig, ConfigError, load_config_from_tree
-from plc.record.energy import EnergyMeter
-from plc.core.faults import FaultCode
-from plc.program.fsm import TaskState
+from plc.control.commands import brake_then_off, release_then, velocity
+from plc.core.faults import FaultCode, FaultRecord
 from plc.core.images import SAFE_COMMAND, SAFE_OUTPUT, DriveMode, InputImage, OutputImage
-from plc.runtime.inject import InjectError, Injection, Injector, parse_injection
+from plc.core.scanned import Scanned
+from plc.core.target import Target, TargetError
 from plc.line.modbus_server import LineServer, LineServerError
 from plc.line.packml import Command, PackML, State
 from plc.line.registers import M_PER_01MM, CellStatus, LineCommands
-from plc.program.frame import FaultRecord, Program, brake_then_off, release_then, velocity
+from plc.program.frame import Program
+from plc.program.fsm import TaskState
+from plc.record.energy import EnergyMeter
+from plc.runtime.inject import InjectError, Injection, Injector, parse_injection
 from plc.runtime.scan import ScanRuntime, ScanStats
-from plc.core.target import Target, TargetError
 
 STATE_FILE = "line_state.json"
 DEFAULT_STATE_DIR = Path("runs") / "serve"
@@ -210,7 +212,7 @@ def _bounded_stats() -> ScanStats:
 
 
 # -- the PackML cell: what the runtime scans ----------------------------------------------------
-class LineCell:
+class LineCell(Scanned):
     """PackML around the task program; program-shaped for ScanRuntime (scan, state, last_monitor,
     fault, request_fault, finished). Owned by the scan thread; `snapshot()` is safe from others."""
 
@@ -354,7 +356,7 @@ class LineCell:
             self._drop_cycle()
             self._entered(img, f"{why}: {code.name.lower()}")
 
-    def target_failed(self, exc: TargetError) -> None:
+    def abort_on_target_error(self, exc: TargetError) -> None:
         """The runtime stopped on a TargetError: the cell aborts and keeps serving the line."""
         self.fault = None
         self._pending_fault = None
@@ -701,7 +703,7 @@ class ServeApp:
                 if runtime.target_error is not None:
                     # Abort and keep serving the line; Reset (scenario reset) is the way back.
                     err, runtime.target_error = runtime.target_error, None
-                    cell.target_failed(err)
+                    cell.abort_on_target_error(err)
                     cell.idle_scan()
                     self._stop.wait(self.cfg.scan.period_s / self.opts.pace)
         except BaseException as exc:

@@ -150,9 +150,9 @@ class Controller(_Frozen):
     creep_speed_m_s: Pos
     tension_current_A: NonNeg
     swing_tension_current_A: NonNeg
-    apex_speed_m_s: Pos
     drop_band_m: Pos
     drop_payout_factor: Pos
+    drop_payout_margin_m_s: NonNeg
     brake_min_dwell_s: Pos
     slack_brake_m: Pos
     drop_offset_m: float
@@ -164,6 +164,28 @@ class Controller(_Frozen):
     contact_speed_m_s: Pos
     place_speed_m_s: Pos
     ground_margin_m: Pos
+
+
+class Monitors(_Frozen):
+    """The thresholds the task monitors use (task.yaml `monitors:` says each one's reason)."""
+
+    lift_height_tolerance_m: NonNeg
+    apex_min_time_s: NonNeg
+    apex_min_travel_m: NonNeg
+    apex_far_reel_speed_rad_s: NonNeg
+    apex_turn_back_m: Pos
+    impact_window_m: Pos
+    ground_camera_margin_m: NonNeg
+    still_speed_m_s: Pos
+    drop_ground_hold_s: NonNeg
+    place_ground_hold_s: NonNeg
+    contact_window_m: Pos
+    contact_min_time_s: NonNeg
+    airborne_m: Pos
+    arrive_tolerance_m: Pos
+    fk_agree_m: Pos
+    expected_state_s: Pos
+    expected_done_s: Pos
 
 
 class Ptp(_Frozen):
@@ -292,6 +314,7 @@ class CellConfig(_Frozen):
     task: Task
     scan: Scan
     controller: Controller
+    monitors: Monitors
     ptp: Ptp
     limits: Limits
     line: Line

@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from plc.core.images import OutputImage
+from plc.control.commands import FREE, current, velocity
 from plc.control.kinematics import LEFT, RIGHT, TOP, Geometry
 from plc.control.profiles import Trapezoid
-from plc.program.frame import FREE, current, velocity
+from plc.core.images import OutputImage
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import IntEnum
 
 
@@ -23,4 +24,13 @@ class FaultCode(IntEnum):
     PLANT = 20            # the plant FMU refused a step or failed
 
 
-FAULT_KINDS: dict[FaultCode, str] = {code: code.name.lower() for code in FaultCode}
+@dataclass(frozen=True)
+class FaultRecord:
+    code: FaultCode
+    t_s: float
+    state: IntEnum  # the program's (or the line cell's) state when it happened
+    value: float
+
+    @property
+    def kind(self) -> str:
+        return self.code.name.lower()

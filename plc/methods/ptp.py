@@ -14,14 +14,14 @@ import math
 
 from plc.config.schema import CellConfig
 from plc.control.cartesian import Segment, cartesian
-from plc.program.fsm import TaskState as S
-from plc.core.images import OutputImage
+from plc.control.commands import brake_then_off, velocity
 from plc.control.kinematics import TOP
-from plc.program.monitors import Monitor
 from plc.control.profiles import Trapezoid, trapezoid_for_duration
-from plc.program.frame import Program, brake_then_off, velocity
-
-ARRIVE_TOLERANCE_M = 0.003  # a segment ends when its profile has run out and the camera agrees
+from plc.core.images import InputImage, OutputImage
+from plc.program.frame import Program
+from plc.program.fsm import TaskState as S
+from plc.program.monitors import Monitor, TaskEvent
+from plc.program.spec import StateSpec
 
 
 class PtpError(ValueError):
@@ -30,15 +30,11 @@ class PtpError(ValueError):
 
 class PtpProgram(Program):
     method = "ptp"
-    table = {
-        (S.STARTUP, 1): S.LIFT,
-        (S.LIFT, 2): S.TRANSPORT,
-        (S.TRANSPORT, 3): S.DROP,
-        (S.DROP, 5): S.SHIFT,
-        (S.SHIFT, 6): S.PLACE,
-        (S.PLACE, 7): S.DONE,
-    }
-    MOVES = {S.LIFT: 2, S.TRANSPORT: 3, S.DROP: 5, S.SHIFT: 6, S.PLACE: 7}
+    MOVES = {S.LIFT: TaskEvent.LIFTED, S.TRANSPORT: TaskEvent.APEX, S.DROP: TaskEvent.CLEARED,
+             S.SHIFT: TaskEvent.CONTACT, S.PLACE: TaskEvent.PLACED}  # the paper merges 3→4 and 4→5
+    table = {(S.STARTUP, TaskEvent.OPERATIONAL): S.LIFT, (S.LIFT, TaskEvent.LIFTED): S.TRANSPORT,
+             (S.TRANSPORT, TaskEvent.APEX): S.DROP, (S.DROP, TaskEvent.CLEARED): S.SHIFT,
+             (S.SHIFT, TaskEvent.CONTACT): S.PLACE, (S.PLACE, TaskEvent.PLACED): S.DONE}
 
     def __init__(self, cfg: CellConfig, total_time_s: float | None = None):
         c, p = cfg.controller, cfg.ptp
@@ -85,36 +81,35 @@ class PtpProgram(Program):
                         raise PtpError(f"PTP {s.name.lower()} needs {w:.0f} rad/s on the {name} motor "
                                        f"(limit {limit:.0f} rad/s): the swing task time is too short")
 
-    def task_monitors(self) -> list[Monitor]:
-        mons = [self.operational_monitor()]
+    def state_specs(self) -> dict[S, StateSpec]:
+        specs: dict[S, StateSpec] = {}
+        tol = self.cfg.monitors.arrive_tolerance_m
         for state, event in self.MOVES.items():
             end = self.waypoints[state][1]
-            mons.append(Monitor(event, f"{state.name.lower()} reached {end[0]:+.3f}, {end[1]:.3f}",
-                                lambda e, end=end: math.hypot(e.x - end[0], e.y - end[1]), frozenset({state}),
-                                below=ARRIVE_TOLERANCE_M, when=lambda e: self.segment.done(e.t)))
-        return mons
+            arrived = Monitor(event, f"{state.name.lower()} reached {end[0]:+.3f}, {end[1]:.3f}",
+                              lambda e, end=end: math.hypot(e.x - end[0], e.y - end[1]), below=tol,
+                              when=lambda e: self.segment is not None and self.segment.done(e.t))
+            specs[state] = StateSpec(control=self._track, monitors=(arrived,),
+                                     enter=lambda img, state=state: self._enter_segment(state, img), taut=self._taut)
+        specs[S.DONE] = StateSpec(control=self._done)
+        return specs
 
-    def on_enter(self, state: S, img) -> None:
-        if state in self.profiles:
-            self.segment = Segment.timed(self.waypoints[state][0], self.waypoints[state][1], img.t_s,
-                                         self.profiles[state])
-            self.expected_s = self.segment.duration_s
+    def _enter_segment(self, state: S, img: InputImage) -> float:
+        self.segment = Segment.timed(self.waypoints[state][0], self.waypoints[state][1], img.t_s, self.profiles[state])
+        return self.segment.duration_s
 
-    def taut_cables(self) -> tuple[int, ...]:
+    def _taut(self) -> tuple[int, ...]:
+        return (TOP, self.geo.side_in_half_plane(self.est.x)) if self.airborne() else ()
+
+    def _track(self, img: InputImage) -> OutputImage:
+        """Every segment: feed-forward along it plus camera position tracking, every drive powered."""
         e = self.est
-        if self.fsm.state in self.profiles and e.y > self.cfg.box.height_m / 2 + 0.02:
-            return (TOP, self.geo.side_in_half_plane(e.x))
-        return ()
-
-    def control(self, state: S, img) -> OutputImage:
-        e, c = self.est, self.c
-        if state == S.STARTUP:
-            return self.startup_output()
-        if state == S.DONE:  # cycle over: the brakes take the load
-            return OutputImage(brake_then_off(img.top, velocity(0.0)), brake_then_off(img.left, velocity(0.0)),
-                               brake_then_off(img.right, velocity(0.0)))
+        assert self.segment is not None
         vx, vy = self.segment.velocity(img.t_s, e.x, e.y, self.p.position_gain_1_s)
-        return cartesian(self.geo, *self.kinematic_xy(), vx, vy, c.tension_current_A, other_always_powered=True,
+        return cartesian(self.geo, *self.kinematic_xy(), vx, vy, self.c.tension_current_A, other_always_powered=True,
                          other_tracked=self.far_tracked)
 
-
+    def _done(self, img: InputImage) -> OutputImage:
+        """Cycle over: the brakes take the load."""
+        return OutputImage(brake_then_off(img.top, velocity(0.0)), brake_then_off(img.left, velocity(0.0)),
+                           brake_then_off(img.right, velocity(0.0)))

@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections import deque
 
 from plc.config.schema import CellConfig
-from plc.core.images import InputImage
 from plc.control.kinematics import Geometry
+from plc.core.images import InputImage
 
 VELOCITY_WINDOW_FRAMES = 4  # 27 ms at 150 Hz: 1 mm quantisation → ±0.04 m/s
 TENSION_FILTER_S = 0.02  # current ripple and PI transients average out; a real overload lasts longer
@@ -34,13 +34,15 @@ class Estimator:
         self.vx = self.vy = 0.0
         self.frame = -1
         self.frame_age_s = 0.0
-        self.new_frame = False
         self.length = [0.0, 0.0, 0.0]
         self.speed = [0.0, 0.0, 0.0]
         self.current = [0.0, 0.0, 0.0]
         self.brake = [True, True, True]
         self.top_current_filt = 0.0
         self.top_current_dev = 0.0
+        # when the top brake last released: a new motion of the top begins, and the impact filter
+        # restarts at the present current (its pre-motion history says nothing about the impact)
+        self.top_release_t_s = -1e9
         # Cable tension from the reel-in current (datasheet constants): kT·I less the rotor's
         # acceleration torque J·α and the Coulomb friction, through the gear and the load-dependent
         # gear friction that the same current overcomes; low-pass filtered over TENSION_FILTER_S.
@@ -59,19 +61,17 @@ class Estimator:
         self.io_fault = 0
 
     def update(self, img: InputImage) -> None:
+        released = self.brake[0] and not img.top.brake_engaged
         self.t = img.t_s
         m = (img.top, img.left, img.right)
         if img.camera_frame != self.frame:
             self.frame = img.camera_frame
             self.x, self.y = img.camera_x_m, img.camera_y_m
             self._frames.append((img.camera_frame, self.x, self.y))
-            self.new_frame = True
             if len(self._frames) >= 2:
                 f0, x0, y0 = self._frames[0]
                 dt = (img.camera_frame - f0) * self.frame_period_s
                 self.vx, self.vy = (self.x - x0) / dt, (self.y - y0) / dt
-        else:
-            self.new_frame = False
         self.frame_age_s = img.camera_age_s
         if not self.calibrated and self.frame >= 0:  # homing needs the camera's first frame
             for k in range(3):
@@ -102,14 +102,12 @@ class Estimator:
         i_top = img.top.current_A
         self.top_current_filt += (i_top - self.top_current_filt) * self._current_alpha
         self.top_current_dev = i_top - self.top_current_filt
+        if released:
+            self.top_release_t_s = img.t_s
+            self.top_current_filt, self.top_current_dev = i_top, 0.0
         self.drive_age_s = max(img.top.age_s, img.left.age_s, img.right.age_s)
         self.drive_fault = img.top.fault or img.left.fault or img.right.fault
         self.io_fault = img.io_fault
-
-    def reset_current_filter(self) -> None:
-        """Start the impact filter at the present current (a new motion has begun)."""
-        self.top_current_filt = self.current[0]
-        self.top_current_dev = 0.0
 
     def slack_m(self, k: int) -> float:
         """How much longer the encoder says cable k is than the camera distance (slack)."""

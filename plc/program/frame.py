@@ -1,105 +1,73 @@
 """The PLC program frame shared by the swing and PTP methods.
 
 Per scan: estimator (measurement) → monitors (coordination) → FSM (coordination) → the active
-state's controller (computation). Fault monitors common to both methods live here; a firing fault
-puts the outputs in the safe state (drives disabled, coils off: normally-on brakes hold) in the
-same scan.
+state's spec: its discrete decisions, then its controller (computation). A method is a transition
+table plus one `StateSpec` per state. Fault monitors common to both methods live here; a firing
+fault puts the outputs in the safe state (drives disabled, coils off: normally-on brakes hold) in
+the same scan.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from collections.abc import Mapping
 
 from plc.config.schema import CellConfig
-from plc.core.faults import FaultCode
-from plc.program.fsm import Fsm, TaskState
-from plc.core.images import SAFE_OUTPUT, DriveMode, InputImage, MotorCommand, MotorFeedback, OutputImage
+from plc.control.commands import current, velocity
 from plc.control.kinematics import Geometry
-from plc.program.monitors import Firing, Monitor, MonitorBank
+from plc.core.faults import FaultCode, FaultRecord
+from plc.core.images import SAFE_OUTPUT, InputImage, OutputImage
+from plc.core.scanned import Scanned
 from plc.program.estimator import Estimator
+from plc.program.fsm import Fsm, TaskState
+from plc.program.monitors import Firing, Monitor, MonitorBank, TaskEvent
+from plc.program.spec import StateSpec
 
 ALL_STATES = frozenset(s for s in TaskState if s not in (TaskState.FAULT, TaskState.DONE))
-FK_AGREE_M = 0.02  # encoder FK is used only while it agrees with the camera this well
 WITH_DONE = ALL_STATES | {TaskState.DONE}  # DONE too: the brakes must report engaged in time
 
-
-@dataclass(frozen=True)
-class FaultRecord:
-    code: FaultCode
-    t_s: float
-    state: TaskState
-    value: float
-
-    @property
-    def kind(self) -> str:
-        return self.code.name.lower()
+Table = Mapping[tuple[TaskState, TaskEvent], TaskState]
 
 
-# -- command helpers: what a state asks of one motor ------------------------------------------------
-def velocity(speed_rad_s: float) -> MotorCommand:
-    return MotorCommand(DriveMode.VELOCITY, 0.0, speed_rad_s, True)
-
-
-def current(current_A: float) -> MotorCommand:
-    return MotorCommand(DriveMode.CURRENT, current_A, 0.0, True)
-
-
-FREE = MotorCommand(DriveMode.DISABLED, 0.0, 0.0, True)  # drive off, brake released: cable runs free
-HELD = MotorCommand(DriveMode.DISABLED, 0.0, 0.0, False)  # drive off, brake holds: no standstill power
-
-
-def brake_then_off(fb: MotorFeedback, holding: MotorCommand) -> MotorCommand:
-    """Engage the brake; keep `holding` until the brake reports engaged, then switch the drive off."""
-    if fb.brake_engaged:
-        return HELD
-    return MotorCommand(holding.mode, holding.current_set_A, holding.speed_set_rad_s, False)
-
-
-def release_then(fb: MotorFeedback, cmd: MotorCommand) -> MotorCommand:
-    """Release the brake; hold still (velocity 0) until it reports released, then apply `cmd`."""
-    if fb.brake_engaged:
-        return MotorCommand(DriveMode.VELOCITY, 0.0, 0.0, True)
-    return cmd
-
-
-class Program:
-    """Base: owns estimator, monitors, FSM; subclasses give the table, monitors and controllers."""
+class Program(Scanned):
+    """Base: owns estimator, monitors, FSM; a method gives its table and its state specs."""
 
     method = "abstract"
-    table: dict[tuple[TaskState, int], TaskState] = {}
+    table: Table = {}
 
     def __init__(self, cfg: CellConfig):
         self.cfg = cfg
         self.geo = Geometry.from_config(cfg)
         self.est = Estimator(cfg, self.geo)
         self.fsm = Fsm(dict(self.table))
-        self.monitors = MonitorBank(self.task_monitors() + self.fault_monitors())
+        self.specs: dict[TaskState, StateSpec] = {TaskState.STARTUP: self.startup_spec(), **self.state_specs()}
+        task = [dataclasses.replace(m, states=frozenset({state}))
+                for state, spec in self.specs.items() for m in spec.monitors]
+        self.monitors = MonitorBank(task + self.fault_monitors())
         self.firings: list[Firing] = []
         self.fault: FaultRecord | None = None
         self.last_monitor = 0
         self.out: OutputImage = SAFE_OUTPUT
         self._pending_fault: FaultCode | None = None
-        self.expected_s = 2.0  # how long the present state should take; set on entry by the method
+        self.expected_s = cfg.monitors.expected_state_s  # how long the present state should take
 
     # -- to be provided by the method --------------------------------------------------------------
-    def task_monitors(self) -> list[Monitor]:
-        raise NotImplementedError
-
-    def on_enter(self, state: TaskState, img: InputImage) -> None:
-        pass
-
-    def control(self, state: TaskState, img: InputImage) -> OutputImage:
+    def state_specs(self) -> dict[TaskState, StateSpec]:
+        """One spec per state after STARTUP (DONE included)."""
         raise NotImplementedError
 
     # -- common ------------------------------------------------------------------------------------
-    def operational_monitor(self) -> Monitor:
-        """(1): every brake reports released, the camera delivers, the start-up time has passed."""
-        return Monitor(1, "system operational", lambda e: e.t, frozenset({TaskState.STARTUP}),
-                       above=self.cfg.controller.startup_s, when=lambda e: not any(e.brake) and e.frame >= 0)
-
-    def startup_output(self) -> OutputImage:
-        """Before (1): brakes released, top and left holding still, right keeping its cable taut."""
-        return OutputImage(velocity(0.0), velocity(0.0), current(self.cfg.controller.tension_current_A))
+    def startup_spec(self) -> StateSpec:
+        """Before (1): brakes released, top and left holding still, right keeping its cable taut;
+        (1) fires when every brake reports released, the camera delivers and the start-up time has
+        passed."""
+        tension = self.cfg.controller.tension_current_A
+        out = OutputImage(velocity(0.0), velocity(0.0), current(tension))
+        return StateSpec(
+            control=lambda img: out,
+            monitors=(Monitor(TaskEvent.OPERATIONAL, "system operational", lambda e: e.t,
+                              above=self.cfg.controller.startup_s, when=lambda e: not any(e.brake) and e.frame >= 0),),
+        )
 
     def fault_monitors(self) -> list[Monitor]:
         lim = self.cfg.limits
@@ -108,39 +76,45 @@ class Program:
             # before the first frame the camera may still be starting: STARTUP waits for it (and its
             # state timeout ends the wait)
             Monitor(FaultCode.CAMERA_STALE, "camera frames stale", lambda e: e.frame_age_s, ALL_STATES,
-                    above=lim.camera_stale_s, fault=True, when=lambda e: e.frame >= 0 or e.calibrated),
+                    above=lim.camera_stale_s, when=lambda e: e.frame >= 0 or e.calibrated),
             Monitor(FaultCode.DRIVE_STALE, "drive telemetry stale", lambda e: e.drive_age_s, ALL_STATES,
-                    above=lim.drive_stale_s, fault=True),
+                    above=lim.drive_stale_s),
             Monitor(FaultCode.DRIVE_FAULT, "drive reports a fault", lambda e: float(e.drive_fault), ALL_STATES,
-                    above=0.5, fault=True),
+                    above=0.5),
             Monitor(FaultCode.WORKSPACE, "box outside the workspace x", lambda e: e.x, ALL_STATES,
-                    when=lambda e: not ws_x[0] <= e.x <= ws_x[1], fault=True),
+                    when=lambda e: not ws_x[0] <= e.x <= ws_x[1]),
             Monitor(FaultCode.WORKSPACE, "box outside the workspace y", lambda e: e.y, ALL_STATES,
-                    when=lambda e: e.y > ws_y[1], fault=True),
+                    when=lambda e: e.y > ws_y[1]),
             Monitor(FaultCode.TASK_TIMEOUT, "cycle takes too long", lambda e: e.t, ALL_STATES,
-                    above=self.cfg.task.timeout_s, fault=True),
+                    above=self.cfg.task.timeout_s),
             Monitor(FaultCode.STATE_TIMEOUT, "state outlasts its expected duration",
-                    lambda e: self.fsm.time_in_state(e.t), WITH_DONE, above=0.0, fault=True,
+                    lambda e: self.fsm.time_in_state(e.t), WITH_DONE, above=0.0,
                     bound_fn=lambda e: lim.state_timeout_factor * self.expected_s + 0.5),
             # |encoder length − camera distance| on the cables the state needs taut: > 0 slack, < 0 the
             # cable is longer than the drum says (slipped); held briefly to pass the drop's bounces
             Monitor(FaultCode.CABLE_SLACK, "cable slack or slipped where tension is needed",
                     lambda e: max((abs(e.slack_m(k)) for k in self.taut_cables()), default=0.0), ALL_STATES,
-                    above=lim.slack_m, hold_s=lim.slack_hold_s, fault=True),
+                    above=lim.slack_m, hold_s=lim.slack_hold_s),
             Monitor(FaultCode.TENSION_LIMIT, "cable tension estimate above the limit", lambda e: max(e.tension_N),
-                    ALL_STATES, above=lim.tension_max_N, fault=True),
+                    ALL_STATES, above=lim.tension_max_N),
         ]
 
     def taut_cables(self) -> tuple[int, ...]:
-        """The cables the present state relies on being taut (checked for slack); none by default."""
-        return ()
+        """The cables the present state relies on being taut (checked for slack)."""
+        spec = self.specs.get(self.fsm.state)
+        return spec.taut() if spec is not None else ()
+
+    def airborne(self) -> bool:
+        """The box's bottom is clear of the ground: its cables carry it."""
+        return self.est.y > self.geo.box_half_h + self.cfg.monitors.airborne_m
 
     def kinematic_xy(self) -> tuple[float, float]:
         """Where the box is for the Jacobian: forward kinematics from the encoders while the state has
         two taut cables (fresh every scan, no camera latency), the camera where cables may be slack.
         Position feedback stays on the camera (the encoders do not see cable stretch)."""
         e = self.est
-        if e.fk_valid and len(self.taut_cables()) >= 2 and abs(e.fk_x - e.x) + abs(e.fk_y - e.y) < FK_AGREE_M:
+        if (e.fk_valid and len(self.taut_cables()) >= 2
+                and abs(e.fk_x - e.x) + abs(e.fk_y - e.y) < self.cfg.monitors.fk_agree_m):
             return e.fk_x, e.fk_y
         return e.x, e.y
 
@@ -179,16 +153,21 @@ class Program:
             return self.out
         fired = self.monitors.evaluate(est, state, t)
         for f in fired:
-            if f.fault:
-                self._enter_fault(FaultCode(f.event), t, f.value)
+            if isinstance(f.event, FaultCode):
+                self._enter_fault(f.event, t, f.value)
                 return self.out
         taken = self.fsm.step([f.event for f in fired], t) if fired else None
+        spec = self.specs[self.fsm.state]
         if taken is not None:
             self.firings.append(next(f for f in fired if f.event == taken))
-            self.last_monitor = taken
-            self.expected_s = 2.0 if self.fsm.state != TaskState.DONE else 0.2  # brakes engage in ≈ 20 ms
-            self.on_enter(self.fsm.state, img)
-        self.out = self.control(self.fsm.state, img)
+            self.last_monitor = int(taken)
+            expected = spec.enter(img) if spec.enter is not None else None
+            m = self.cfg.monitors
+            self.expected_s = expected if expected is not None else (
+                m.expected_state_s if self.fsm.state != TaskState.DONE else m.expected_done_s)
+        if spec.coordinate is not None:
+            spec.coordinate(img)
+        self.out = spec.control(img)
         return self.out
 
     def _enter_fault(self, code: FaultCode, t: float, value: float) -> None:

@@ -1,45 +1,71 @@
-"""Declarative monitors: (signal, bound or predicate, hold time, states) → event.
+"""Declarative monitors: (signal, bound or predicate, hold time) → event, per task state.
 
 A monitor watches one signal of the estimator while the FSM is in one of its states and raises
 its event once the condition has held for `hold_s`. Coordination only: no control maths here.
+Task monitors raise a `TaskEvent` (the paper's circled numbers), fault monitors a `FaultCode`:
+two types, so a fault can never be taken for a transition.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from enum import IntEnum
 
+from plc.core.faults import FaultCode
 from plc.core.iec import TON
 from plc.program.estimator import Estimator
 
 
+class TaskEvent(IntEnum):
+    """The paper's monitors (1)–(7); the PTP baseline ends its segments on the same numbers."""
+
+    OPERATIONAL = 1  # (1) system operational
+    LIFTED = 2       # (2) lift height reached
+    APEX = 3         # (3) swing apex (PTP: transport done)
+    IMPACT = 4       # (4) ground impact in the drop
+    CLEARED = 5      # (5) clearance reached (PTP: drop done, hovering)
+    CONTACT = 6      # (6) contact with the neighbour (PTP: shift done)
+    PLACED = 7       # (7) ground contact: placed
+
+
+Event = TaskEvent | FaultCode
+
+
 @dataclass(frozen=True)
 class Monitor:
-    event: int  # task monitors 1..7; fault monitors carry a FaultCode and fault=True
+    event: Event
     name: str
     signal: Callable[[Estimator], float]
-    states: frozenset[int]
+    states: frozenset[int] = frozenset()  # filled in by the program from the state spec it sits in
     above: float | None = None
     below: float | None = None
     when: Callable[[Estimator], bool] | None = None  # extra predicate that must also hold
     hold_s: float = 0.0
-    fault: bool = False
-    bound_fn: Callable[[Estimator], float] | None = field(default=None)  # a bound computed per scan
+    bound_fn: Callable[[Estimator], float] | None = None  # a bound computed per scan
+    reset: Callable[[], None] | None = None  # clears the monitor's own memory when its state is entered
 
+    @property
+    def fault(self) -> bool:
+        return isinstance(self.event, FaultCode)
 
 
 @dataclass
 class Firing:
-    event: int
+    event: Event
     name: str
     t_s: float
     value: float
-    fault: bool
+
+    @property
+    def fault(self) -> bool:
+        return isinstance(self.event, FaultCode)
 
 
 def _compile(m: Monitor) -> Callable[[Estimator], bool]:
     """One closure per monitor, built once: the scan evaluates ~10 of them every millisecond."""
     sig, when, bound_fn = m.signal, m.when, m.bound_fn
+    test: Callable[[Estimator], bool]
     if bound_fn is not None:
         test = (lambda e: sig(e) > bound_fn(e)) if m.above is not None else (lambda e: sig(e) < bound_fn(e))
     elif m.above is not None and m.below is not None:
@@ -67,11 +93,14 @@ class MonitorBank:
         entries = [(m, _compile(m), t if m.hold_s > 0 else None) for m, t in zip(monitors, self._timers, strict=True)]
         states = {s for m in monitors for s in m.states}
         self._by_state = {s: [entry for entry in entries if s in entry[0].states] for s in states}
+        self._resets = {s: [m.reset for m in monitors if s in m.states and m.reset is not None] for s in states}
         self._state: int | None = None
 
     def evaluate(self, est: Estimator, state: int, t_s: float) -> list[Firing]:
         if state != self._state:
             self.reset()  # a monitor's hold time starts anew with every state
+            for clear in self._resets.get(state, ()):
+                clear()
             self._state = state
         fired: list[Firing] = []
         for m, test, ton in self._by_state.get(state, ()):
@@ -79,7 +108,7 @@ class MonitorBank:
             if ton is not None:
                 hit = ton(hit, t_s)
             if hit:
-                fired.append(Firing(m.event, m.name, t_s, m.signal(est), m.fault))
+                fired.append(Firing(m.event, m.name, t_s, m.signal(est)))
         return fired
 
     def reset(self) -> None:

@@ -11,16 +11,16 @@ Two timing modes:
 from __future__ import annotations
 
 import gc
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from plc.record.energy import EnergyMeter
 from plc.core.faults import FaultCode
 from plc.core.images import SAFE_OUTPUT, OutputImage
-from plc.program.frame import Program
+from plc.core.scanned import Scanned
+from plc.core.stats import percentile_us
 from plc.core.target import Target, TargetError
+from plc.record.energy import EnergyMeter
 from plc.record.trace import TraceWriter
 
 
@@ -37,17 +37,11 @@ class ScanStats:
         return percentile_us(data, q) if data else 0.0
 
 
-def percentile_us(data, q: float) -> float:
-    """The q-th percentile (nearest rank, rounded up) of nanosecond samples, in µs; data not empty."""
-    s = sorted(data)
-    return s[min(len(s) - 1, max(0, math.ceil(q / 100 * len(s)) - 1))] / 1000.0
-
-
 class ScanRuntime:
-    def __init__(self, target: Target, program: Program, meter: EnergyMeter, trace: TraceWriter,
+    def __init__(self, target: Target, program: Scanned, meter: EnergyMeter, trace: TraceWriter,
                  period_s: float, pace: float | None = None, watchdog_overruns: int = 5,
                  hooks: list[Callable[[float], None]] | None = None,
-                 progress: Callable[[float, Program], None] | None = None):
+                 progress: Callable[[float, Scanned], None] | None = None):
         self.target = target
         self.program = program
         self.meter = meter
@@ -89,19 +83,14 @@ class ScanRuntime:
 
     def _target_failed(self, exc: TargetError) -> OutputImage:
         self.target_error = exc
-        self.program.request_fault(FaultCode(exc.code))
-        if self.program.fault is None:
-            from plc.program.frame import FaultRecord
-
-            self.program.fault = FaultRecord(FaultCode(exc.code), self.k * self.period_s,
-                                             self.program.state, 0.0)
+        self.program.target_failed(FaultCode(exc.code), self.k * self.period_s)
         try:
             self.target.write(SAFE_OUTPUT)
         except TargetError:
             pass
         return SAFE_OUTPUT
 
-    def run(self, until: Callable[[Program], bool], max_time_s: float) -> ScanStats:
+    def run(self, until: Callable[[Scanned], bool], max_time_s: float) -> ScanStats:
         """Scan until `until(program)` holds, the program faults, or max_time_s of cell time passed."""
         max_scans = int(round(max_time_s / self.period_s))
         gc_was = gc.isenabled()
@@ -125,7 +114,7 @@ class ScanRuntime:
         self.stats.wall_time_s = time.perf_counter() - wall0
         return self.stats
 
-    def _run_paced(self, until: Callable[[Program], bool], max_scans: int) -> None:
+    def _run_paced(self, until: Callable[[Scanned], bool], max_scans: int) -> None:
         period_ns = int(self.period_s / self.pace * 1e9)
         start = time.monotonic_ns()
         k0 = self.k  # deadlines count from this run's first scan, so run() can be entered again

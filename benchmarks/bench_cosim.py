@@ -14,18 +14,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from plc.app.plant import fmu_target
 from plc.app.run import run_cycle
 from plc.config.schema import load_config
 
 
 def breakdown(cfg) -> dict[str, float]:
     """Median µs per scan of each part of the scan, measured in one instrumented loop."""
-    from fmu.target import FmuTarget
     from plc.methods.swing import SwingProgram
     from plc.record.energy import EnergyMeter
     from plc.record.trace import TraceWriter
 
-    target = FmuTarget(cfg)
+    target = fmu_target(cfg)
     target.start()
     program, meter = SwingProgram(cfg), EnergyMeter(cfg)
     trace = TraceWriter(None, target.truth_names(), 1.0)

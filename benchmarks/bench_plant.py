@@ -22,14 +22,14 @@ import time
 from ctypes import c_double, c_int, c_void_p
 from pathlib import Path
 
+from plc.app.plant import default_fmu, fmu_parameters, fmu_target
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
-from fmu.build import ensure_fmu  # noqa: E402
-from fmu.target import FmuTarget  # noqa: E402
-from fmu.variables import BY_NAME, parameter_values, value_reference  # noqa: E402
+from fmu.variables import BY_NAME, value_reference  # noqa: E402
 from plc.config.schema import load_config  # noqa: E402
 from plc.core.images import DriveMode, MotorCommand, OutputImage  # noqa: E402
 
@@ -62,7 +62,7 @@ class RawPlant:
     def initialise(self) -> None:
         s = self.slave
         s.setupExperiment(startTime=0.0)
-        for name, value in parameter_values(self.cfg).items():
+        for name, value in fmu_parameters(self.cfg).items():
             getattr(s, f"set{BY_NAME[name].type}")([value_reference(name)], [value])
         s.enterInitializationMode()
         s.exitInitializationMode()
@@ -85,7 +85,7 @@ class RawPlant:
 
 def bench_target(cfg, fmu_path: Path, reps: int, steps: int) -> list[float]:
     """µs per scan (write + advance + read), one figure per repetition."""
-    target = FmuTarget(cfg, fmu_path)
+    target = fmu_target(cfg, fmu_path)
     target.start()
     dt = cfg.scan.period_s
     out = []
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
 
     cfg = load_config(overrides=OVERRIDES)
-    fmu_path = ensure_fmu()
+    fmu_path = default_fmu()
     dt = cfg.scan.period_s
     internal = int(round(dt / cfg.plant.step_s))
     plant = RawPlant(fmu_path, cfg)

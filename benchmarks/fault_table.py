@@ -16,11 +16,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from plc.app.plant import fmu_target
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from test_faults import FAULT_CASES, TASK_STATES, mid_state_s  # noqa: E402
 
-from fmu.target import FmuTarget  # noqa: E402
 from plc.app.run import RunResult, run_cycle  # noqa: E402
 from plc.config.schema import CellConfig, load_config  # noqa: E402
 from plc.core.images import MOTORS  # noqa: E402
@@ -47,7 +48,7 @@ def _fmt(x: float | None, nd: int = 1) -> str:
 
 def main() -> None:
     cfg = load_config()
-    target = FmuTarget(cfg)
+    target = fmu_target(cfg)
     target.start()
     lines = ["| injected | state | at t [s] | detected as (code) | detected after [ms] | drop [mm] | settled [mm] "
              "| safe after [scans] | brakes engaged [ms] | reset → new cycle |",

@@ -16,9 +16,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.logging import addLoggerProxy
 
-from fmu.build import ensure_fmu
-from fmu.variables import BY_NAME, VARIABLES, parameter_values, value_reference
-from plc.config.schema import CellConfig
+from fmu.variables import BY_NAME, VARIABLES, Params, value_reference
 from plc.core.faults import FaultCode
 from plc.core.images import MOTORS, InputImage, MotorFeedback, OutputImage
 from plc.core.target import Target, TargetError
@@ -46,9 +44,12 @@ class FmuTarget(Target):
     name = "fmu"
     simulated_time = True
 
-    def __init__(self, cfg: CellConfig, fmu_path: Path | None = None):
-        self.cfg = cfg
-        self.fmu_path = ensure_fmu(fmu_path)
+    def __init__(self, parameters: Params, period_s: float, fmu_path: Path):
+        """`parameters`: every FMU parameter's value (fmu.variables.parameter_values); `period_s`:
+        the communication step (one scan); `fmu_path`: a built FMU (fmu.build.ensure_fmu)."""
+        self.parameters = dict(parameters)
+        self.period_s = period_s
+        self.fmu_path = fmu_path
         self._unzipdir: str | None = None
         self._slave: FMU2Slave | None = None
         self._k = 0  # scans taken: master time is k * period, never accumulated
@@ -106,7 +107,7 @@ class FmuTarget(Target):
     def _initialise(self) -> None:
         s = self._slave
         s.setupExperiment(startTime=0.0)
-        params = parameter_values(self.cfg)
+        params = self.parameters
         reals = [(value_reference(n), float(v)) for n, v in params.items() if BY_NAME[n].type == "Real"]
         ints = [(value_reference(n), int(v)) for n, v in params.items() if BY_NAME[n].type == "Integer"]
         bools = [(value_reference(n), bool(v)) for n, v in params.items() if BY_NAME[n].type == "Boolean"]
@@ -151,7 +152,7 @@ class FmuTarget(Target):
     def read(self) -> InputImage:
         r = self._out_real
         b = self._out_bool
-        t = self._k * self.cfg.scan.period_s
+        t = self._k * self.period_s
         frame = self._out_int[0]
         if frame != self._cam_frame:
             if self._cam_frame >= 0:

@@ -2,14 +2,15 @@
 
 This table is the only place the variables are listed. The build generates from it the C value
 reference enum and accessors (`variables.h`) and `modelDescription.xml`; parameter defaults are
-read from the validated config (config/robot.yaml is the single source of truth).
+read from a plain mapping of the config's values (config/robot.yaml is the single source of truth;
+the model package never imports the config schema).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-
-from plc.config.schema import CellConfig
+from typing import Any
 
 MOTORS = ("top", "left", "right")
 
@@ -174,18 +175,21 @@ def value_reference(name: str) -> int:
 _VR = {var.name: i for i, var in enumerate(VARIABLES)}
 
 
-def config_value(cfg: CellConfig, key: str) -> float | int | bool:
-    """Read `a.b.c` or `a.b.c[i]` from the validated config."""
+Params = Mapping[str, float | int | bool]
+
+
+def config_value(tree: Mapping[str, Any], key: str) -> float | int | bool:
+    """Read `a.b.c` or `a.b.c[i]` from a nested mapping of config values."""
     index = None
     if key.endswith("]"):
         key, idx = key[:-1].split("[")
         index = int(idx)
-    node = cfg
+    node: Any = tree
     for part in key.split("."):
-        node = getattr(node, part)
+        node = node[part]
     return node[index] if index is not None else node
 
 
-def parameter_values(cfg: CellConfig) -> dict[str, float | int | bool]:
-    """Every parameter's value for this config (what the runtime sets before initialisation)."""
-    return {v.name: config_value(cfg, v.config_key) for v in VARIABLES if v.causality == "parameter"}
+def parameter_values(tree: Mapping[str, Any]) -> dict[str, float | int | bool]:
+    """Every parameter's value from a nested mapping of config values (what is set before initialisation)."""
+    return {v.name: config_value(tree, v.config_key) for v in VARIABLES if v.causality == "parameter"}

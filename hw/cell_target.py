@@ -7,7 +7,7 @@
 Time is the wall clock (`simulated_time = False`): `advance()` returns at once and the runtime
 paces the scan. `--target hw` builds it on the interfaces in config/cell.yaml
 (`CellTarget(cfg)`); `--target virtual` builds the same drivers against a `VirtualCell` whose plant
-side runs in a process of its own (`CellTarget.virtual(cfg)`, hw/virtual_cell.py), so the program
+side runs in a process of its own (`VirtualCellTarget`, hw/virtual/target.py), so the program
 runs through the real protocols unchanged; only the CAN bus object differs (python-can's `virtual`
 interface is process-local, so the segment is bridged over loopback UDP, hw/vesc/loopback.py).
 
@@ -21,7 +21,6 @@ SET_CURRENT 0 = freewheel, top drive disabled, coils off → the normally-on bra
 from __future__ import annotations
 
 import time
-import uuid
 from pathlib import Path
 
 import can
@@ -29,7 +28,6 @@ import can
 from hw.ads.driver import AdsFeedback, AdsLost, TwinCatAds
 from hw.camera.udp import CameraReceiver
 from hw.vesc.driver import VescDriver
-from hw.virtual.rig import VirtualCell
 from plc.config.schema import CellConfig, CellIo
 from plc.core.faults import FaultCode
 from plc.core.images import SAFE_OUTPUT, InputImage, MotorFeedback, OutputImage
@@ -38,34 +36,17 @@ from plc.core.target import Target, TargetError
 _SIDES = ("left", "right")
 
 
-def virtual_io(io: CellIo, channel: str | None = None) -> CellIo:
-    """The I/O map of the virtual cell: the real map with loopback endpoints and a private CAN
-    channel (python-can virtual channels are process-global, so each cell gets a unique name)."""
-    return io.model_copy(update={
-        "vesc": io.vesc.model_copy(update={
-            "interface": "virtual", "channel": channel or f"cablecell-{uuid.uuid4().hex[:12]}"}),
-        "ads": io.ads.model_copy(update={"ams_net_id": "127.0.0.1.1.1", "ip_address": "127.0.0.1",
-                                         "timeout_ms": io.virtual.ads_timeout_ms}),
-        "camera": io.camera.model_copy(update={"bind_host": io.virtual.camera_host, "port": 0}),
-    })
-
-
 class CellTarget(Target):
     simulated_time = False
 
-    def __init__(self, cfg: CellConfig, io: CellIo | None = None, *, virtual_cell: bool = False,
-                 can_log: Path | None = None, fmu_path: Path | None = None, profile: bool = False,
-                 ads_backend: str = "ams"):
-        """`io` defaults to cfg.cell (hw) or its virtual_io() (virtual_cell=True). `ads_backend`: the
-        virtual cell's ADS server ("ams": the lean one; "pyads": pyads' test server, to compare)."""
+    name = "hw"
+
+    def __init__(self, cfg: CellConfig, io: CellIo | None = None, *, can_log: Path | None = None,
+                 profile: bool = False):
+        """`io` defaults to cfg.cell, the real cell's I/O map."""
         self.cfg = cfg
-        self.name = "virtual" if virtual_cell else "hw"
-        self.io = io or (virtual_io(cfg.cell) if virtual_cell else cfg.cell)
-        self._virtual_wanted = virtual_cell
-        self._ads_backend = ads_backend
-        self._fmu_path = fmu_path
+        self.io = io or cfg.cell
         self._can_log_path = can_log
-        self.virtual: VirtualCell | None = None
         self.camera: CameraReceiver | None = None
         self.bus: can.BusABC | None = None
         self.vesc: VescDriver | None = None
@@ -79,25 +60,14 @@ class CellTarget(Target):
             {k: [] for k in ("vesc_read", "ads_read", "camera_read", "vesc_write", "ads_write")}
             if profile else None)
 
-    @classmethod
-    def virtual(cls, cfg: CellConfig, **kwargs) -> CellTarget:
-        return cls(cfg, virtual_cell=True, **kwargs)
-
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> None:
         io = self.io
         try:
             self.camera = CameraReceiver(io.camera.bind_host, io.camera.port)
-            if self._virtual_wanted:
-                self.virtual = VirtualCell(self.cfg, io, self.camera.address, self._fmu_path, self._ads_backend)
-                self.virtual.start()
             if self._can_log_path is not None:
                 self._can_log = can.CanutilsLogWriter(self._can_log_path, channel=io.vesc.channel)
-            if self.virtual is not None:
-                # the emulated VESCs sit in the plant process: the segment is bridged over loopback
-                self.bus = self.virtual.driver_bus
-            else:
-                self.bus = can.Bus(interface=io.vesc.interface, channel=io.vesc.channel, bitrate=io.vesc.bitrate)
+            self.bus = self._open_bus()
             self.vesc = VescDriver(self.bus, {"left": io.vesc.left, "right": io.vesc.right},
                                    io.vesc.status_timeout_s,
                                    logger=self._can_log.on_message_received if self._can_log else None)
@@ -134,21 +104,31 @@ class CellTarget(Target):
             self.ads.safe()
             self.ads.close()
             self.ads = None
-        if self.virtual is not None:
-            self.virtual.settle()  # the emulated devices take in the safe commands before teardown
+        self._settle()
         if self.bus is not None:
-            if self.virtual is None:  # the virtual cell owns (and shuts down) its loopback segment
-                self.bus.shutdown()
+            self._close_bus(self.bus)
             self.bus = None
         if self._can_log is not None:
             self._can_log.stop()
             self._can_log = None
-        if self.virtual is not None:
-            self.virtual.stop()
-            self.virtual = None
+        self._close_devices()
         if self.camera is not None:
             self.camera.close()
             self.camera = None
+
+    # -- what the virtual cell's target replaces (hw/virtual/target.py) ------------------------
+    def _open_bus(self) -> can.BusABC:
+        v = self.io.vesc
+        return can.Bus(interface=v.interface, channel=v.channel, bitrate=v.bitrate)
+
+    def _close_bus(self, bus: can.BusABC) -> None:
+        bus.shutdown()
+
+    def _settle(self) -> None:
+        """Give the devices time to take in the safe commands (the real ones act at once)."""
+
+    def _close_devices(self) -> None:
+        """Release what start() opened besides the drivers (nothing on the real cell)."""
 
     # -- the scan ----------------------------------------------------------------------------
     def _latch(self, code: FaultCode, t_s: float) -> None:
@@ -210,20 +190,6 @@ class CellTarget(Target):
 
     def advance(self, period_s: float) -> None:
         """Wall-clock target: time passes by itself; the runtime sleeps to the next deadline."""
-        if self.virtual is not None and (err := self.virtual.error) is not None:
-            raise TargetError(f"virtual cell plant failed: {err}", FaultCode.PLANT)
-
-    # -- truth, counters, faults (virtual cell only for truth and injection) -------------------
-    def truth_names(self) -> tuple[str, ...]:
-        return self.virtual.truth_names() if self.virtual is not None else ()
-
-    def truth(self) -> dict[str, float] | None:
-        return self.virtual.truth() if self.virtual is not None else None
-
-    def reset_scenario(self) -> None:
-        if self.virtual is None:
-            raise NotImplementedError("the real cell cannot reset the scenario")
-        self.virtual.reset_scenario()
 
     def io_counters(self) -> dict[str, int]:
         return {
@@ -232,19 +198,3 @@ class CellTarget(Target):
             "ads_round_trips": self.ads.round_trips if self.ads else 0,
             "camera_frames": self.camera.frames if self.camera else 0,
         }
-
-    def inject(self, kind: str, where: str | None, active: bool) -> bool:
-        return self.virtual.inject(kind, where, active) if self.virtual is not None else False
-
-
-def make_cell_target(cfg: CellConfig, kind: str, can_log: Path | None = None,
-                     time_factor: float = 1.0) -> CellTarget:
-    """`--target virtual|hw` → the CellTarget (not started). `time_factor` paces the virtual
-    cell's plant (the runtime's --pace); the real cell ignores it."""
-    if kind == "hw":
-        return CellTarget(cfg, can_log=can_log)
-    if kind == "virtual":
-        io = virtual_io(cfg.cell)
-        io = io.model_copy(update={"virtual": io.virtual.model_copy(update={"time_factor": time_factor})})
-        return CellTarget(cfg, io, virtual_cell=True, can_log=can_log)
-    raise ValueError(f"unknown cell target {kind!r}")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from fmu.build import ensure_fmu
+from plc.app.plant import default_fmu
 
 
 @pytest.fixture(scope="session", autouse=True)
 def built_fmu():
-    return ensure_fmu()
+    return default_fmu()

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import pytest
 
 from fmu.target import FmuTarget
+from plc.app.plant import fmu_target
 from plc.app.run import EXIT_FAULT, EXIT_OK, RunResult, run_cycle
 from plc.config.schema import CellConfig, load_config, load_config_from_tree
 from plc.core.faults import FaultCode
@@ -104,7 +105,7 @@ def cfg() -> CellConfig:
 @pytest.fixture(scope="module")
 def target(cfg: CellConfig) -> Iterator[FmuTarget]:
     """One plant instance for the module (fmpy field note: instantiate once, reset between cycles)."""
-    t = FmuTarget(cfg)
+    t = fmu_target(cfg)
     t.start()
     yield t
     t.close()

@@ -18,11 +18,12 @@ import pytest
 from waiting import wait_until
 
 from hw.ads.driver import AdsLost, TwinCatAds
-from hw.cell_target import CellTarget, virtual_io
 from hw.virtual.ads_emulator import TwinCatEmulator
 from hw.virtual.ams_server import ADS_TCP_PORT, AmsServer
 from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
 from hw.virtual.shm import SeqlockBlock
+from hw.virtual.target import VirtualCellTarget, virtual_io
+from plc.app.plant import default_fmu
 from plc.config.schema import load_config
 from plc.core.faults import FaultCode
 from plc.core.images import DriveMode, MotorCommand, OutputImage
@@ -183,7 +184,7 @@ def test_ams_server_dropped_clients_are_ads_lost(ams, cfg):
 @pytest.fixture
 def cell(cfg, tmp_path):
     assert port_free(), "ADS port 48898 is taken (a leftover server?)"
-    target = CellTarget.virtual(cfg, can_log=tmp_path / "cell.log", profile=True)
+    target = VirtualCellTarget(cfg, default_fmu(), can_log=tmp_path / "cell.log", profile=True)
     target.start()
     yield target
     target.close()
@@ -251,7 +252,7 @@ def test_ads_loss_is_ads_lost_and_the_plc_watchdog_trips(cell):
 
 def test_close_leaves_the_cell_safe_and_clean(cfg):
     threads0 = {t.ident for t in threading.enumerate()}
-    target = CellTarget.virtual(cfg)
+    target = VirtualCellTarget(cfg, default_fmu())
     target.start()
     virtual = target.virtual
     scan_for(target, OutputImage(top=TOP_UP, left=SIDE_TAUT, right=SIDE_TAUT), 0.1)

@@ -23,8 +23,8 @@ from fmpy.logging import addLoggerProxy
 from fmpy.validation import validate_fmu
 
 from fmu.build import MODEL_IDENTIFIER
-from fmu.target import FmuTarget
-from fmu.variables import parameter_values, value_reference
+from fmu.variables import value_reference
+from plc.app.plant import fmu_parameters, fmu_target
 from plc.config.schema import load_config
 from plc.core.images import MOTORS, DriveMode, MotorCommand, OutputImage
 
@@ -49,7 +49,7 @@ class Sim:
     def __init__(self, fmu_path: Path, overrides: list[str], command):
         self.cfg = load_config(overrides=overrides)
         self.command = command
-        self.target = FmuTarget(self.cfg, fmu_path)
+        self.target = fmu_target(self.cfg, fmu_path)
         self.target.start()
         self.names = (*(f"{m}.{f}" for m in MOTORS for f in _FEEDBACK), "camera.x", "camera.y",
                       "camera.frame", *self.target.truth_names())
@@ -157,7 +157,7 @@ def test_fmu_validates_and_is_a_source_fmu(fmu_path):
         assert name in by_name, name
         assert (by_name[name].causality, by_name[name].type) == (causality, vtype), name
     # every parameter's default is the config's value
-    for name, value in parameter_values(load_config()).items():
+    for name, value in fmu_parameters(load_config()).items():
         var = by_name[name]
         assert var.causality == "parameter"
         start = {"Real": float, "Integer": int, "Boolean": lambda s: s == "true"}[var.type](var.start)
@@ -478,7 +478,7 @@ class RawSlave:
         self.slave.instantiate(callbacks=cb)
         cfg = load_config(overrides=["payload.y0=0.5"])
         self.slave.setupExperiment(startTime=0.0)
-        for name, value in parameter_values(cfg).items():
+        for name, value in fmu_parameters(cfg).items():
             typ = read_type(md, name)
             getattr(self.slave, f"set{typ}")([value_reference(name)], [value])
         self.slave.enterInitializationMode()
@@ -527,7 +527,7 @@ def test_bad_input_is_refused_not_a_crash(fmu_path):
     # through the FMU target the refusal surfaces as an error naming the reason
     from plc.core.target import TargetError
 
-    target = FmuTarget(load_config(overrides=["payload.y0=0.5"]), fmu_path)
+    target = fmu_target(load_config(overrides=["payload.y0=0.5"]), fmu_path)
     target.start()
     try:
         target.set_inputs({"right.mode": 7})

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from plc.app.plant import fmu_target
 from plc.app.run import run_cycle
 from plc.config.schema import load_config
 from plc.control.profiles import Trapezoid, trapezoid_for_duration
@@ -48,14 +49,13 @@ def test_master_time_is_k_times_period_never_accumulated():
 
 def test_paced_mode_keeps_deadlines_and_counts_lateness():
     """Paced at 20× real time on the FMU target: lateness is measured; no assertion on the VM's tail."""
-    from fmu.target import FmuTarget
     from plc.methods.swing import SwingProgram
     from plc.record.energy import EnergyMeter
     from plc.record.trace import TraceWriter
     from plc.runtime.scan import ScanRuntime
 
     cfg = load_config()
-    target = FmuTarget(cfg)
+    target = fmu_target(cfg)
     target.start()
     try:
         program = SwingProgram(cfg)
@@ -71,7 +71,6 @@ def test_paced_mode_keeps_deadlines_and_counts_lateness():
 
 
 def test_blocked_scan_trips_the_watchdog_and_reaches_the_safe_state():
-    from fmu.target import FmuTarget
     from plc.methods.swing import SwingProgram
     from plc.record.energy import EnergyMeter
     from plc.record.trace import TraceWriter
@@ -79,7 +78,7 @@ def test_blocked_scan_trips_the_watchdog_and_reaches_the_safe_state():
     from plc.runtime.scan import ScanRuntime
 
     cfg = load_config()
-    target = FmuTarget(cfg)
+    target = fmu_target(cfg)
     target.start()
     try:
         program = SwingProgram(cfg)

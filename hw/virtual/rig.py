@@ -46,8 +46,8 @@ from pathlib import Path
 
 import can
 
-from fmu.build import ensure_fmu
 from fmu.target import TRUTH_BOOL, TRUTH_REAL, FmuTarget
+from fmu.variables import parameter_values
 from hw.virtual.ads_emulator import AdsServer, TwinCatEmulator
 from hw.virtual.ams_server import AmsServer
 from hw.virtual.camera_emulator import CameraEmulator
@@ -78,7 +78,7 @@ class VirtualCellError(RuntimeError):
 # ------------------------------------------------------------------------------------------------
 class VirtualCell:
     def __init__(self, cfg: CellConfig, io: CellIo, camera_destination: tuple[str, int],
-                 fmu_path: Path | None = None, ads_backend: str = "ams"):
+                 fmu_path: Path, ads_backend: str = "ams"):
         vc = io.virtual
         ratio = vc.plant_period_s / cfg.plant.step_s
         if abs(ratio - round(ratio)) > 1e-9:
@@ -105,7 +105,7 @@ class VirtualCell:
 
     def _start(self) -> None:
         # build (or check) the FMU here, once: two processes must never race to rebuild it
-        fmu_path = ensure_fmu(self._fmu_path)
+        fmu_path = self._fmu_path
         self.driver_bus = LoopbackCanBus(channel=self.io.vesc.channel)
         self._block = SeqlockBlock(_N_HEAD + len(TRUTH_NAMES))
         ctx = mp.get_context("spawn")  # a fresh interpreter: no inherited threads, locks or FMU state
@@ -292,7 +292,8 @@ class PlantSide:
         self._step_ns: collections.deque[int] = collections.deque(maxlen=100_000)  # recent step durations
 
     def start(self, can_peer: tuple[str, int]) -> tuple[str, int]:
-        self.plant = FmuTarget(self.cfg, self._fmu_path)
+        self.plant = FmuTarget(parameter_values(self.cfg.model_dump(mode="python")), self.cfg.scan.period_s,
+                               self._fmu_path)
         self.plant.start()
         v = self.io.vesc
         hub = can.Bus(interface="virtual", channel=v.channel, receive_own_messages=False)

@@ -6,9 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_OK
 from plc.config.schema import ConfigError, load_config
-
-EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -57,13 +56,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "build-fmu":
             from fmu.build import BuildError, build_fmu
+            from plc.app.plant import fmu_parameters
 
             cfg = load_config()
             out = args.out
             if out is not None and out.is_dir():
                 out = out / "CableRobotPlant.fmu"
             try:
-                path = build_fmu(out, cfg)
+                path = build_fmu(fmu_parameters(cfg), out)
             except BuildError as exc:
                 print(f"cablecell: FMU build failed: {exc}", file=sys.stderr)
                 return EXIT_FAILED
@@ -82,9 +82,9 @@ def main(argv: list[str] | None = None) -> int:
 
         return compare_command(cfg, args)
     if args.command == "serve":
-        from plc.app.run import serve_command
+        from plc.app.serve import serve
 
-        return serve_command(cfg, args)
+        return serve(cfg, args)
     return EXIT_FAILED
 
 

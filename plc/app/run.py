@@ -4,14 +4,14 @@ run directory (summary.json, trace.csv, report.md, plots)."""
 from __future__ import annotations
 
 import bisect
-import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_FAULT, EXIT_OK
+from plc.app.registry import make_program, make_target
 from plc.config.schema import CellConfig
 from plc.core.faults import FaultCode
 from plc.core.images import MOTORS
@@ -19,35 +19,13 @@ from plc.core.target import Target, TargetError
 from plc.program.frame import Program
 from plc.program.fsm import TaskState
 from plc.record.energy import EnergyMeter
+from plc.record.files import write_json_atomic
 from plc.record.trace import TraceWriter
 from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injection
 from plc.runtime.scan import ScanRuntime, ScanStats
 
-EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_FAULT = 0, 1, 2, 3
 POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held
 PACED_TRACE_ROWS_PER_SCAN = 20  # ≈ 0.4 ms of formatting: a second's rows go out over ~50 scans
-
-
-def make_program(cfg: CellConfig, controller: str, ptp_total_s: float | None = None) -> Program:
-    if controller == "swing":
-        from plc.methods.swing import SwingProgram
-
-        return SwingProgram(cfg)
-    if controller == "ptp":
-        from plc.methods.ptp import PtpProgram
-
-        return PtpProgram(cfg, total_time_s=ptp_total_s)
-    raise ValueError(f"unknown controller {controller!r}")
-
-
-def make_target(cfg: CellConfig, kind: str, can_log: Path | None = None, pace: float = 1.0) -> Target:
-    if kind == "fmu":
-        from fmu.target import FmuTarget
-
-        return FmuTarget(cfg)
-    from hw.cell_target import make_cell_target  # the real and virtual cell live in hw/
-
-    return make_cell_target(cfg, kind, can_log=can_log, time_factor=pace)
 
 
 @dataclass
@@ -267,17 +245,6 @@ def _safe_state(program: Program, trace: TraceWriter, t_fault: float, period: fl
     return commanded and (confirmed or feedback_lost), confirmed
 
 
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write-then-rename: a reader sees the old file or the new one, never half of one."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=2)
-        fh.write("\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def energy_table(summary: dict) -> str:
     e = summary["energy_J"]
     lines = [f"{'':8s}{'consumed J':>12s}{'net J':>10s}{'brake J':>10s}"]
@@ -392,9 +359,3 @@ def compare_command(cfg: CellConfig, args) -> int:
     print(f"report: {out / 'report.md'}")
     ok = c["swing"]["completed"] and c["ptp"]["completed"]
     return EXIT_OK if ok else EXIT_FAILED
-
-
-def serve_command(cfg: CellConfig, args) -> int:
-    from plc.app.serve import serve
-
-    return serve(cfg, args)

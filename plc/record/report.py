@@ -186,7 +186,7 @@ def write_comparison(out: Path, cfg, swing: dict, ptp: dict, sweep: list[dict] |
                   "paper": {"swing_total_J": PAPER_TOTAL["swing"], "ptp_total_J": PAPER_TOTAL["ptp"],
                             "savings_percent": round(100 * (1 - PAPER_TOTAL["swing"] / PAPER_TOTAL["ptp"]), 2)},
                   "mass_sweep": sweep or []}
-    from plc.app.run import write_json_atomic
+    from plc.record.files import write_json_atomic
 
     write_json_atomic(out / "comparison.json", comparison)
     _comparison_plots(out)

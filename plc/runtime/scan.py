@@ -14,14 +14,25 @@ import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from plc.core.faults import FaultCode
-from plc.core.images import SAFE_OUTPUT, OutputImage
+from plc.core.images import SAFE_OUTPUT, InputImage, OutputImage
 from plc.core.scanned import Scanned
 from plc.core.stats import percentile_us
 from plc.core.target import Target, TargetError
-from plc.record.energy import EnergyMeter
-from plc.record.trace import TraceWriter
+
+
+class Meter(Protocol):
+    """Books each scan's measured power (plc.record.energy.EnergyMeter)."""
+
+    def record(self, img: InputImage, out: OutputImage, phase: int) -> None: ...
+
+
+class Trace(Protocol):
+    """Keeps each scan's images (plc.record.trace.TraceWriter)."""
+
+    def record(self, img: InputImage, out: OutputImage, state: int, monitor: int, truth: tuple) -> None: ...
 
 
 @dataclass
@@ -38,7 +49,7 @@ class ScanStats:
 
 
 class ScanRuntime:
-    def __init__(self, target: Target, program: Scanned, meter: EnergyMeter, trace: TraceWriter,
+    def __init__(self, target: Target, program: Scanned, meter: Meter, trace: Trace,
                  period_s: float, pace: float | None = None, watchdog_overruns: int = 5,
                  hooks: list[Callable[[float], None]] | None = None,
                  progress: Callable[[float, Scanned], None] | None = None):

@@ -8,6 +8,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass
+from enum import IntEnum
 from pathlib import Path
 
 from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_FAULT, EXIT_OK
@@ -15,6 +16,7 @@ from plc.app.registry import make_program, make_target
 from plc.config.schema import CellConfig
 from plc.core.faults import FaultCode
 from plc.core.images import MOTORS
+from plc.core.scanned import Scanned
 from plc.core.target import Target, TargetError
 from plc.program.frame import Program
 from plc.program.fsm import TaskState
@@ -52,9 +54,9 @@ class Progress:
         self.label, self.meter, self.stream = label, meter, stream
         self.t0 = time.perf_counter()
         self.tty = stream.isatty()
-        self._last_state = None
+        self._last_state: IntEnum | None = None
 
-    def __call__(self, t_s: float, program: Program) -> None:
+    def __call__(self, t_s: float, program: Scanned) -> None:
         e = self.meter.motors_total + self.meter.brakes_total
         wall = time.perf_counter() - self.t0
         line = (f"[{self.label}] t={t_s:6.2f} s  {program.state.name:<9} monitor {program.last_monitor}  "
@@ -103,7 +105,7 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
                               watchdog_overruns=cfg.scan.watchdog_overruns, hooks=[injector], progress=bar)
         fault_seen: list[float] = []
 
-        def until(p: Program) -> bool:
+        def until(p: Scanned) -> bool:
             if p.state == TaskState.FAULT:
                 if not fault_seen:
                     fault_seen.append(runtime.k * cfg.scan.period_s)

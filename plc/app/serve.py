@@ -142,7 +142,7 @@ class ServeApp:
         self.cell = LineCell(cfg, self.target, self.server, planner, self.worker,
                              self.state_path, self.totals, list(opts.injections), self.log, make_program)
         # The program slot holds the PackML cell; meter and trace are swapped per cycle / unused.
-        self.runtime = ScanRuntime(self.target, self.cell, EnergyMeter(cfg), _NullTrace(),  # type: ignore[arg-type]
+        self.runtime = ScanRuntime(self.target, self.cell, EnergyMeter(cfg), _NullTrace(),
                                    cfg.scan.period_s, pace=opts.pace, watchdog_overruns=cfg.scan.watchdog_overruns)
         self.runtime.stats = _bounded_stats()
         self.cell.runtime = self.runtime

@@ -22,7 +22,7 @@ class Geometry:
     def from_config(cfg: CellConfig) -> Geometry:
         g, m = cfg.geometry, cfg.motors
         return Geometry(
-            (tuple(g.pulley_top_m), tuple(g.pulley_left_m), tuple(g.pulley_right_m)),
+            (g.pulley_top_m, g.pulley_left_m, g.pulley_right_m),
             (m.top.cable_m_per_rad, m.left.cable_m_per_rad, m.right.cable_m_per_rad),
             cfg.box.height_m / 2,
         )

@@ -54,6 +54,10 @@ class Target(ABC):
     def truth_names(self) -> tuple[str, ...]:
         return ()
 
+    def truth_row(self) -> tuple:
+        """The truth values in truth_names() order, for the trace (simulated targets)."""
+        return ()
+
     def io_counters(self) -> dict[str, int]:
         """Protocol traffic: can_tx, can_rx, ads_round_trips, camera_frames."""
         return {"can_tx": 0, "can_rx": 0, "ads_round_trips": 0, "camera_frames": 0}

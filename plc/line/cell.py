@@ -83,6 +83,7 @@ class LineCell(Scanned):
         self.injections = injections
         self.log = log
         self.period_s = cfg.scan.period_s
+        self.meter: EnergyMeter | None = None  # the present cycle's, installed in the runtime
         self.runtime: ScanRuntime | None = None  # set by ServeApp (the meter is swapped per cycle)
         self.packml = PackML()
         # program-shaped attributes the runtime reads or sets
@@ -276,7 +277,8 @@ class LineCell(Scanned):
         self._dirty = True
         self.injector = Injector(self.target, list(self.injections)) if self.injections else None
         if self.runtime is not None:
-            self.runtime.meter = EnergyMeter(plan.cfg)  # this cycle's energy only
+            self.meter = EnergyMeter(plan.cfg)  # this cycle's energy only
+            self.runtime.meter = self.meter
         self._complete(img)
         return SAFE_OUTPUT
 
@@ -380,7 +382,7 @@ class LineCell(Scanned):
     def _count_cycle(self, program: Program) -> None:
         """cycles_done += 1, the cycle's energy (motors + brakes, J) and the box position; written
         atomically on the worker thread (fsync takes milliseconds), Completing waits for it."""
-        meter = self.runtime.meter if self.runtime is not None else None
+        meter = self.meter
         energy = meter.motors_total + meter.brakes_total if meter is not None else 0.0
         t = self.totals
         self.totals = LineTotals(t.cycles_done + 1, energy, t.total_energy_J + energy, *self._box)

@@ -228,7 +228,7 @@ class LineServer:
         server = _TrackingTcpServer(devices, address=(self._host, self._port_req))
         await server.serve_forever(background=True)  # raises RuntimeError if it cannot listen
         self._server = server
-        sockname = server.transport.sockets[0].getsockname()
+        sockname = server.transport.sockets[0].getsockname()  # type: ignore[attr-defined]  # an asyncio Server
         self._address = (sockname[0], sockname[1])
         self._ready.set()
         try:

@@ -11,6 +11,7 @@ program every drive stays enabled throughout: the non-driven side holds its tens
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from plc.config.schema import CellConfig
 from plc.control.cartesian import Segment, cartesian
@@ -18,10 +19,17 @@ from plc.control.commands import brake_then_off, velocity
 from plc.control.kinematics import TOP
 from plc.control.profiles import Trapezoid, trapezoid_for_duration
 from plc.core.images import InputImage, OutputImage
+from plc.program.estimator import Estimator
 from plc.program.frame import Program
+from plc.program.fsm import TaskEvent
 from plc.program.fsm import TaskState as S
-from plc.program.monitors import Monitor, TaskEvent
+from plc.program.monitors import Monitor
 from plc.program.spec import StateSpec
+
+
+def _distance_to(end: tuple[float, float]) -> Callable[[Estimator], float]:
+    """The camera's distance from a segment's end point."""
+    return lambda e: math.hypot(e.x - end[0], e.y - end[1])
 
 
 class PtpError(ValueError):
@@ -86,17 +94,20 @@ class PtpProgram(Program):
         tol = self.cfg.monitors.arrive_tolerance_m
         for state, event in self.MOVES.items():
             end = self.waypoints[state][1]
-            arrived = Monitor(event, f"{state.name.lower()} reached {end[0]:+.3f}, {end[1]:.3f}",
-                              lambda e, end=end: math.hypot(e.x - end[0], e.y - end[1]), below=tol,
-                              when=lambda e: self.segment is not None and self.segment.done(e.t))
-            specs[state] = StateSpec(control=self._track, monitors=(arrived,),
-                                     enter=lambda img, state=state: self._enter_segment(state, img), taut=self._taut)
+            arrived = Monitor(event, f"{state.name.lower()} reached {end[0]:+.3f}, {end[1]:.3f}", _distance_to(end),
+                              below=tol, when=lambda e: self.segment is not None and self.segment.done(e.t))
+            specs[state] = StateSpec(control=self._track, monitors=(arrived,), enter=self._entry(state),
+                                     taut=self._taut)
         specs[S.DONE] = StateSpec(control=self._done)
         return specs
 
-    def _enter_segment(self, state: S, img: InputImage) -> float:
-        self.segment = Segment.timed(self.waypoints[state][0], self.waypoints[state][1], img.t_s, self.profiles[state])
-        return self.segment.duration_s
+    def _entry(self, state: S) -> Callable[[InputImage], float]:
+        """The entry action of a segment state: its profile starts now."""
+        def enter(img: InputImage) -> float:
+            self.segment = Segment.timed(self.waypoints[state][0], self.waypoints[state][1], img.t_s,
+                                         self.profiles[state])
+            return self.segment.duration_s
+        return enter
 
     def _taut(self) -> tuple[int, ...]:
         return (TOP, self.geo.side_in_half_plane(self.est.x)) if self.airborne() else ()

@@ -16,8 +16,9 @@ from plc.core.images import InputImage, MotorCommand, OutputImage
 from plc.program.brakes import DwellLatch, hysteresis
 from plc.program.estimator import Estimator
 from plc.program.frame import Program
+from plc.program.fsm import TaskEvent
 from plc.program.fsm import TaskState as S
-from plc.program.monitors import Monitor, TaskEvent
+from plc.program.monitors import Monitor
 from plc.program.spec import StateSpec
 
 IMPACT_FILTER_SETTLE = 3  # time constants after the top starts moving before its current filter has settled (95 %)

@@ -19,8 +19,8 @@ from plc.core.faults import FaultCode, FaultRecord
 from plc.core.images import SAFE_OUTPUT, InputImage, OutputImage
 from plc.core.scanned import Scanned
 from plc.program.estimator import Estimator
-from plc.program.fsm import Fsm, TaskState
-from plc.program.monitors import Firing, Monitor, MonitorBank, TaskEvent
+from plc.program.fsm import Fsm, TaskEvent, TaskState
+from plc.program.monitors import Firing, Monitor, MonitorBank
 from plc.program.spec import StateSpec
 
 ALL_STATES = frozenset(s for s in TaskState if s not in (TaskState.FAULT, TaskState.DONE))
@@ -156,7 +156,7 @@ class Program(Scanned):
             if isinstance(f.event, FaultCode):
                 self._enter_fault(f.event, t, f.value)
                 return self.out
-        taken = self.fsm.step([f.event for f in fired], t) if fired else None
+        taken = self.fsm.step([f.event for f in fired if isinstance(f.event, TaskEvent)], t) if fired else None
         spec = self.specs[self.fsm.state]
         if taken is not None:
             self.firings.append(next(f for f in fired if f.event == taken))

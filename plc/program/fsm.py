@@ -1,9 +1,23 @@
-"""The task FSM: a transition table (state, event) → state. It coordinates; it computes nothing."""
+"""The task FSM: its events (the monitors), its states and a transition table (state, event) → state.
+It coordinates; it computes nothing."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+
+
+class TaskEvent(IntEnum):
+    """The paper's monitors (1)–(7); the PTP baseline ends its segments on the same numbers."""
+
+    OPERATIONAL = 1  # (1) system operational
+    LIFTED = 2       # (2) lift height reached
+    APEX = 3         # (3) swing apex (PTP: transport done)
+    IMPACT = 4       # (4) ground impact in the drop
+    CLEARED = 5      # (5) clearance reached (PTP: drop done, hovering)
+    CONTACT = 6      # (6) contact with the neighbour (PTP: shift done)
+    PLACED = 7       # (7) ground contact: placed
 
 
 class TaskState(IntEnum):
@@ -22,12 +36,12 @@ class TaskState(IntEnum):
 
 @dataclass
 class Fsm:
-    table: dict[tuple[TaskState, int], TaskState]
+    table: Mapping[tuple[TaskState, TaskEvent], TaskState]
     state: TaskState = TaskState.STARTUP
     entered_t_s: float = 0.0
     history: list[tuple[float, TaskState]] = field(default_factory=list)
 
-    def step(self, events: list[int], t_s: float) -> int | None:
+    def step(self, events: Sequence[TaskEvent], t_s: float) -> TaskEvent | None:
         """Take the first transition the events allow; the event taken, or None."""
         for ev in events:
             nxt = self.table.get((self.state, ev))

@@ -10,24 +10,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import IntEnum
 
 from plc.core.faults import FaultCode
 from plc.core.iec import TON
 from plc.program.estimator import Estimator
-
-
-class TaskEvent(IntEnum):
-    """The paper's monitors (1)–(7); the PTP baseline ends its segments on the same numbers."""
-
-    OPERATIONAL = 1  # (1) system operational
-    LIFTED = 2       # (2) lift height reached
-    APEX = 3         # (3) swing apex (PTP: transport done)
-    IMPACT = 4       # (4) ground impact in the drop
-    CLEARED = 5      # (5) clearance reached (PTP: drop done, hovering)
-    CONTACT = 6      # (6) contact with the neighbour (PTP: shift done)
-    PLACED = 7       # (7) ground contact: placed
-
+from plc.program.fsm import TaskEvent
 
 Event = TaskEvent | FaultCode
 

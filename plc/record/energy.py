@@ -3,6 +3,8 @@ brake coil energy from the coil commands and the coil power. Measured signals on
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from plc.config.schema import CellConfig
 from plc.core.images import MOTORS, InputImage, OutputImage
 
@@ -32,7 +34,7 @@ class EnergyMeter:
                 self.coil_on_s[k] += dt
                 self.brakes[k] += self.coil_W[k] * dt
 
-    def phase_table(self, monitor_order: list[int]) -> list[dict[str, float]]:
+    def phase_table(self, monitor_order: Sequence[int]) -> list[dict[str, float]]:
         """Per motor {"a-b": J}: the segment that starts at monitor a and ends at the next one."""
         out = []
         for k in range(3):

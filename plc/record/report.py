@@ -12,14 +12,14 @@ from plc.record.trace import TraceWriter
 PHASES_SWING = ("1-2", "2-3", "3-4", "4-5", "5-6", "6-7")
 PHASES_PTP = ("1-2", "2-3", "3-5", "5-6", "6-7")
 # Deroo et al., Table 1 (consumed energy per subtask, J) and Table 2 (brake energy, J)
-PAPER_TABLE1 = {
+PAPER_TABLE1: dict[str, dict[str, tuple[float, ...]]] = {
     "swing": {"top": (199.06, 7.16, 76.89, 27.97, 9.10, 11.15), "left": (71.22, 0.17, 0.0, 0.0, 0.0, 0.0),
               "right": (6.27, 14.98, 0.01, 3.56, 0.15, 0.71),
               "cumulative": (276.54, 298.85, 375.74, 407.27, 416.52, 428.38)},
     "ptp": {"top": (183.87, 162.81, 94.76, 26.46, 18.80), "left": (62.85, 18.08, 21.59, 24.05, 24.45),
             "right": (5.90, 47.77, 27.95, 6.40, 3.99), "cumulative": (263.35, 489.81, 616.02, 651.34, 674.54)},
 }
-PAPER_TABLE2 = {"ptp": {"left": 104.37, "right": 104.37, "top": 170.79, "total": 379.54},
+PAPER_TABLE2: dict[str, dict[str, float]] = {"ptp": {"left": 104.37, "right": 104.37, "top": 170.79, "total": 379.54},
                 "swing": {"left": 103.73, "right": 94.03, "top": 97.60, "total": 295.36}}
 PAPER_TOTAL = {"swing": 723.74, "ptp": 1054.08}
 PAPER_COIL_W = {"top": 11.0, "side": 8.0}  # the paper's brake coil powers

@@ -54,14 +54,16 @@ class TraceWriter:
         rows = self.rows
         end = len(rows) if limit is None else min(len(rows), self.rows_written + limit)
         fmt = self._fmt
-        self._fh.write("".join([fmt % row for row in rows[self.rows_written:end]]))
+        fh = self._fh
+        assert fh is not None  # only called while the file is open
+        fh.write("".join([fmt % row for row in rows[self.rows_written:end]]))
         self.rows_written = end
         if end == len(rows):
             self._draining = False
             self._last_flush = time.monotonic()
-            self._fh.flush()
+            fh.flush()
             if self.rows_per_scan is not None and (self._syncer is None or not self._syncer.is_alive()):
-                self._syncer = threading.Thread(target=os.fsync, args=(self._fh.fileno(),), daemon=True)
+                self._syncer = threading.Thread(target=os.fsync, args=(fh.fileno(),), daemon=True)
                 self._syncer.start()
 
     @staticmethod
@@ -80,7 +82,7 @@ class TraceWriter:
     @rows.setter
     def rows(self, rows: list[tuple]) -> None:  # a trace read back from trace.csv
         self._rows = list(rows)
-        self._raw = [None] * len(self._rows)
+        self._raw = [()] * len(self._rows)
 
     def flush(self) -> None:
         """Write every pending row and fsync."""

@@ -72,7 +72,7 @@ class Injector:
         while self.pending and t_s >= self.pending[0].t_s - 1e-12:
             inj = self.pending.pop(0)
             if inj.kind == "blocked_scan":
-                time.sleep(inj.duration_s)  # the scan stops: only the watchdog can notice
+                time.sleep(inj.duration_s or 0.0)  # the scan stops: only the watchdog can notice
             elif not self.target.inject(_TARGET_KIND.get(inj.kind, inj.kind), inj.where, True):
                 raise InjectError(f"target {self.target.name!r} cannot inject {inj.label}")
             else:

@@ -126,6 +126,7 @@ class ScanRuntime:
         return self.stats
 
     def _run_paced(self, until: Callable[[Scanned], bool], max_scans: int) -> None:
+        assert self.pace is not None
         period_ns = int(self.period_s / self.pace * 1e9)
         start = time.monotonic_ns()
         k0 = self.k  # deadlines count from this run's first scan, so run() can be entered again

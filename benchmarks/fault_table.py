@@ -18,7 +18,7 @@ from pathlib import Path
 
 from plc.app.plant import fmu_target
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "integration"))
 
 from test_faults import FAULT_CASES, TASK_STATES, mid_state_s  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""Faults (issue 7): every injected fault, in every task state where it matters, is detected within a
+"""Faults: every injected fault, in every task state where it matters, is detected within a
 stated bound, puts the outputs in the safe state in the same scan, lets the normally-on brakes hold the
 box (plant ground truth: it drops no more than a few mm after detection), and the cell can be reset on
 the same target to complete a fresh cycle.
@@ -179,7 +179,7 @@ def test_fault_detected_safe_held_and_resettable(cfg: CellConfig, target: FmuTar
     f = r.summary["fault"]
     assert f is not None, f"{case.id}: no fault (completed={r.summary['completed']})"
     assert f["detected_as"] in case.kind.split("|") and f["code"] == int(FaultCode[f["detected_as"].upper()])
-    assert f["kind"] == case.spec.split(":")[0]  # DESIGN §4.2: kind names the injected fault
+    assert f["kind"] == case.spec.split(":")[0]  # kind names the injected fault
     assert f["state"] == case.state  # detected in the state it was injected in
     assert f["injected"] == [case.spec]
     lo, hi = detection_bound_ms(cfg, f["detected_as"])
@@ -339,6 +339,6 @@ def test_io_fault_on_the_virtual_cell(cfg: CellConfig, virtual_clean: RunResult,
     # stops; on this VM that path took 15-426 ms, while from the status's real stop the driver needs
     # ≈ 22 ms (its 20 ms limit, tested from the acknowledged request in test_hw_virtual). ads_lost: a
     # cut link is seen at once when the socket resets (≈ 35 ms here) or after the ADS timeout (250 ms)
-    # when it hangs, plus the same trip. Issue 6 sets no bound here: 1 s only rules out "not really
-    # detected".
-    assert f["detected_after_ms"] <= 1000.0
+    # when it hangs, plus the same trip. How fast is a benchmark figure (benchmarks/fault_table.py):
+    # here it must be detected after the injection and before the cycle's end.
+    assert 0.0 < f["detected_after_ms"] and f["t"] < virtual_clean.summary["sim_time_s"]

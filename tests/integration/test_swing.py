@@ -1,4 +1,4 @@
-"""Issue 3: the swing method co-simulated against the plant FMU."""
+"""The swing method co-simulated against the plant FMU."""
 
 from __future__ import annotations
 

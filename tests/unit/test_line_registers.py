@@ -1,4 +1,4 @@
-"""Register map codecs (DESIGN §4.4), without a network."""
+"""The line interface's register map codecs, without a network."""
 
 from __future__ import annotations
 

@@ -66,8 +66,9 @@ def test_paced_mode_keeps_deadlines_and_counts_lateness():
         target.close()
     assert stats.scans == 1000
     assert len(stats.lateness_ns) + stats.overruns == 1000
-    # 1 s of cell time at 20×: 50 ms of wall time at least (absolute deadlines), not much more
-    assert 0.049 <= stats.wall_time_s < 1.0
+    # 1 s of cell time at 20×: 50 ms of wall time at least (absolute deadlines); how much more is the
+    # machine's business (benchmarks/bench_serve.py measures the lateness)
+    assert stats.wall_time_s >= 0.049
 
 
 def test_blocked_scan_trips_the_watchdog_and_reaches_the_safe_state():

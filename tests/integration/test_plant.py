@@ -1,4 +1,4 @@
-"""Plant FMU tests (issue 2): the built CableRobotPlant.fmu stepped through fmpy, 1 ms per step.
+"""The plant: the built CableRobotPlant.fmu stepped through fmpy, 1 ms per step.
 
 Every scenario starts from the validated config with a few overrides; the plant's cables are laid
 taut without tension at the start, so the box first sinks by the cables' stretch and rings lightly.

@@ -1,4 +1,4 @@
-"""Issue 4: the PTP baseline and the swing vs PTP energy comparison."""
+"""The PTP baseline and the swing vs PTP energy comparison, co-simulated."""
 
 from __future__ import annotations
 

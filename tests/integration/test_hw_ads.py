@@ -1,4 +1,4 @@
-"""ADS driver ↔ pyads' own test server (AdsTestServer + AdvancedHandler), as issue 6 asks.
+"""ADS driver ↔ pyads' own test server (AdsTestServer + AdvancedHandler).
 
 pyads' AdsTestServer binds TCP 48898 and pyads on Linux always connects there, so there is one
 server for all tests here; it is module-scoped so that tests elsewhere that start a virtual cell

@@ -1,0 +1,107 @@
+"""The program's parts on their own: brake decisions, monitors, the estimator's impact filter, the PTP's
+segment states."""
+
+from __future__ import annotations
+
+import pytest
+from synthetic import SyntheticCell
+
+from plc.config.schema import CellConfig, load_config
+from plc.control.kinematics import TOP
+from plc.core.faults import FaultCode
+from plc.core.images import DriveMode
+from plc.methods.ptp import PtpProgram
+from plc.program.brakes import DwellLatch, hysteresis
+from plc.program.estimator import Estimator
+from plc.program.fsm import Fsm, TaskEvent, TaskState
+from plc.program.monitors import Monitor, MonitorBank
+
+
+@pytest.fixture(scope="module")
+def cfg() -> CellConfig:
+    return load_config()
+
+
+def test_a_dwell_latch_switches_only_after_its_dwell() -> None:
+    latch = DwellLatch(0.06, engaged=True, t_s=0.0)
+    assert latch.request(False, 0.03) is True  # asked too soon: still engaged
+    assert latch.request(False, 0.06) is False
+    assert latch.request(True, 0.10) is False  # the new decision has its own dwell
+    assert latch.request(True, 0.12) is True
+    latch.set(False, 0.121)
+    assert latch.engaged is False and latch.switched_t_s == 0.121
+
+
+def test_hysteresis_engages_above_and_releases_below() -> None:
+    assert hysteresis(0.09, False, 0.08, 0.04) is True
+    assert hysteresis(0.06, False, 0.08, 0.04) is False
+    assert hysteresis(0.06, True, 0.08, 0.04) is True  # engaged: holds down to the release level
+    assert hysteresis(0.03, True, 0.08, 0.04) is False
+
+
+def test_monitor_events_and_fault_codes_are_told_apart(cfg: CellConfig) -> None:
+    task = Monitor(TaskEvent.APEX, "apex", lambda e: e.x, frozenset({TaskState.SWING}), above=0.0)
+    fault = Monitor(FaultCode.TENSION_LIMIT, "tension", lambda e: e.x, frozenset({TaskState.SWING}), above=0.0)
+    assert not task.fault and fault.fault
+    # equal integers, different kinds: FaultCode 3 (camera stale) is not TaskEvent 3 (apex)
+    fsm = Fsm({(TaskState.SWING, TaskEvent.APEX): TaskState.DROP}, TaskState.SWING)
+    assert fsm.step([TaskEvent.CLEARED], 1.0) is None and fsm.state == TaskState.SWING
+    assert fsm.step([TaskEvent.APEX], 1.0) == TaskEvent.APEX and fsm.state == TaskState.DROP
+
+
+def test_a_monitor_holds_and_its_memory_is_cleared_on_entry(cfg: CellConfig) -> None:
+    cleared: list[int] = []
+    m = Monitor(TaskEvent.CONTACT, "still", lambda e: e.x, frozenset({TaskState.SLIDE}), below=1.0, hold_s=0.1,
+                reset=lambda: cleared.append(1))
+    bank = MonitorBank([m])
+    est = Estimator(cfg, PtpProgram(cfg).geo)
+    est.x = 0.0
+    assert bank.evaluate(est, TaskState.SLIDE, 0.0) == [] and cleared == [1]
+    assert bank.evaluate(est, TaskState.SLIDE, 0.05) == []
+    fired = bank.evaluate(est, TaskState.SLIDE, 0.1)
+    assert [f.event for f in fired] == [TaskEvent.CONTACT]
+    assert bank.evaluate(est, TaskState.PLACE, 0.2) == []  # not this state's monitor
+    bank.evaluate(est, TaskState.SLIDE, 0.3)
+    assert cleared == [1, 1]  # entered again: memory and hold time start anew
+
+
+def test_the_impact_filter_restarts_when_the_top_brake_releases(cfg: CellConfig) -> None:
+    """While the top brake holds, the filtered current follows the current; at the release the
+    filter restarts at the present current, so the motion's start is no step."""
+    prog = PtpProgram(cfg)
+    cell = SyntheticCell(cfg)
+    est = prog.est
+    cell.currents[TOP] = 0.3
+    for _ in range(500):
+        est.update(cell.image())
+        cell.step(cfg.scan.period_s)
+    assert est.top_release_t_s < 0
+    cell.brakes[TOP] = False
+    cell.currents[TOP] = 0.1
+    est.update(cell.image())
+    assert est.top_release_t_s == pytest.approx(cell.t_s)
+    assert est.top_current_filt == 0.1 and est.top_current_dev == 0.0
+    cell.step(cfg.scan.period_s)
+    cell.currents[TOP] = 0.2
+    est.update(cell.image())
+    assert est.top_current_dev > 0.09
+
+
+def test_a_ptp_segment_ends_when_its_profile_has_run_and_the_camera_agrees(cfg: CellConfig) -> None:
+    """PTP lift: (2) needs the profile done and the camera within arrive_tolerance_m of the end point;
+    throughout, every drive is powered (no brake, no free cable)."""
+    prog, cell = PtpProgram(cfg), SyntheticCell(cfg)
+    cell.brakes = [False, False, False]
+    period = cfg.scan.period_s
+    while prog.state != TaskState.LIFT:
+        prog.scan(cell.image())
+        cell.step(period)
+    assert prog.segment is not None
+    for _ in range(int(prog.segment.duration_s / period) + 10):
+        out = prog.scan(cell.image())
+        cell.step(period)
+        assert all(m.brake_coil and m.mode != DriveMode.DISABLED for m in out)
+    assert prog.state == TaskState.LIFT  # the camera still sees the box at the start
+    cell.y = cfg.task.lift_height - cfg.monitors.arrive_tolerance_m / 2
+    prog.scan(cell.image())
+    assert prog.state == TaskState.TRANSPORT and prog.last_monitor == TaskEvent.LIFTED

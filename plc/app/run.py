@@ -23,7 +23,7 @@ from plc.program.fsm import TaskState
 from plc.record.energy import EnergyMeter
 from plc.record.files import write_json_atomic
 from plc.record.trace import TraceWriter
-from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injection
+from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injections
 from plc.runtime.scan import ScanRuntime, ScanStats
 
 POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held
@@ -209,6 +209,10 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
                  "exec_us_p99": round(stats.percentile_us(stats.exec_ns, 99), 2),
                  "overruns": stats.overruns,
                  "lateness_us_p50": _lateness(stats, 50), "lateness_us_p99": _lateness(stats, 99)},
+        "cell": {"box_m": [cfg.box.width_m, cfg.box.height_m],
+                 "neighbour": {"centre_m": list(cfg.neighbour.centre_m), "width_m": cfg.neighbour.width_m,
+                               "height_m": cfg.neighbour.height_m},
+                 "cable_break_load_N": cfg.cable.break_load_N},
         "peak_tension_N": peak,
         "peak_tension_source": "plant" if truth else "estimate from motor current (braked cables not seen)",
         "fault": fault,
@@ -256,13 +260,9 @@ def energy_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _parse_injections(texts: list[str]) -> list[Injection]:
-    return [parse_injection(t) for t in texts]
-
-
 def run_command(cfg: CellConfig, args) -> int:
     try:
-        injections = _parse_injections(args.inject)
+        injections = parse_injections(args.inject, args.target)
     except InjectError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
         return EXIT_CONFIG

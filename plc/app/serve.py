@@ -30,7 +30,7 @@ from plc.line.packml import State
 from plc.line.persistence import LineTotals, ServeError
 from plc.line.planning import CyclePlanner
 from plc.record.energy import EnergyMeter
-from plc.runtime.inject import InjectError, Injection, parse_injection
+from plc.runtime.inject import InjectError, Injection, parse_injections
 from plc.runtime.scan import ScanRuntime, ScanStats
 
 STATE_FILE = "line_state.json"
@@ -237,7 +237,7 @@ def parse_hostport(text: str) -> tuple[str, int]:
 def options_from_args(args: Any) -> ServeOptions:
     host, port = parse_hostport(args.modbus) if args.modbus else (None, None)
     try:
-        injections = tuple(parse_injection(t) for t in args.inject)
+        injections = tuple(parse_injections(args.inject, args.target))
     except InjectError as exc:
         raise ServeError(str(exc)) from exc
     return ServeOptions(target=args.target, host=host, port=port, pace=args.pace,

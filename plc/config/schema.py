@@ -450,7 +450,7 @@ def validate(tree: dict) -> CellConfig:
         return CellConfig.model_validate(tree)
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"] if not isinstance(p, int) or True)
+        loc = ".".join(str(p) for p in err["loc"])  # list indices too: pulley_top_m.1
         ctx = err.get("ctx", {})
         inner = ctx.get("error") if isinstance(ctx, dict) else None
         if isinstance(inner, _Keyed):

@@ -9,7 +9,6 @@ from dataclasses import dataclass
 from plc.config.schema import CellConfig
 
 TOP, LEFT, RIGHT = 0, 1, 2
-NAMES = ("top", "left", "right")
 
 
 @dataclass(frozen=True)

@@ -65,9 +65,13 @@ def plot_trajectory(ax, summary: dict, trace: TraceWriter, title: str) -> None:
         i = min(bisect.bisect_left(t, mon["t"] - 1e-9), len(t) - 1)  # by time: paced runs skip rows
         ax.plot(x[i], y[i], "o", ms=6)
         ax.annotate(str(mon["id"]), (x[i], y[i]), textcoords="offset points", xytext=(5, 5))
-    ax.add_patch(Rectangle((-0.1, 0.0), 0.2, 0.2, fc="0.85", ec="0.3", label="placed box"))
+    cell = summary["cell"]
+    nb = cell["neighbour"]
+    (nx, ny), nw, nh = nb["centre_m"], nb["width_m"], nb["height_m"]
+    ax.add_patch(Rectangle((nx - nw / 2, ny - nh / 2), nw, nh, fc="0.85", ec="0.3", label="placed box"))
     tx, ty = summary["target_position"]["x"], summary["target_position"]["y"]
-    ax.add_patch(Rectangle((tx - 0.1, ty - 0.1), 0.2, 0.2, fc="none", ec="g", ls="--", label="target"))
+    bw, bh = cell["box_m"]
+    ax.add_patch(Rectangle((tx - bw / 2, ty - bh / 2), bw, bh, fc="none", ec="g", ls="--", label="target"))
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
@@ -158,7 +162,7 @@ def write_run_report(out_dir: Path, summary: dict, trace: TraceWriter) -> None:
                      f"detected after {f['detected_after_ms']} ms, safe state: {f['safe_state']}")
     if s.get("peak_tension_N"):
         lines.append("- peak cable tension: " + ", ".join(f"{m} {v:.1f} N" for m, v in s["peak_tension_N"].items())
-                     + " (break load 1950 N)")
+                     + f" (break load {s['cell']['cable_break_load_N']:g} N)")
     lines += ["", "## Monitors", "", "| id | monitor | t [s] |", "|---|---|---|"]
     lines += [f"| {m['id']} | {m['name']} | {m['t']:.3f} |" for m in s["monitors"]]
     lines += ["", "## Consumed energy per phase [J]", "",

@@ -59,6 +59,13 @@ def check_injections(injections: list[Injection], target_name: str) -> None:
             raise InjectError(f"--inject {inj.label}: an I/O fault of the virtual or real cell, not of the fmu target")
 
 
+def parse_injections(texts: list[str] | tuple[str, ...], target_name: str) -> list[Injection]:
+    """Every `--inject` of a verb, parsed and checked against the target it will run on."""
+    injections = [parse_injection(t) for t in texts]
+    check_injections(injections, target_name)
+    return injections
+
+
 class Injector:
     """Scan hook: switches each injection on at its time and off after its duration."""
 

@@ -49,11 +49,25 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--state-dir", type=Path, help="where cycle counters persist (default runs/serve)")
     s.add_argument("--max-cycles", type=int, default=0, help="stop after this many cycles (0: never)")
     _add_config_args(s)
+
+    e = sub.add_parser("export", help="a run's trace with units as parquet (pyarrow) or MDF4 (asammdf)")
+    e.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (holds trace.csv)")
+    e.add_argument("--format", required=True, choices=("parquet", "mdf4"), help="parquet or mdf4 (MDF 4.10)")
+    e.add_argument("--out", type=Path, metavar="FILE", help="default RUN_DIR/trace.parquet or RUN_DIR/trace.mf4")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "export":  # reads a run directory: no config
+        from .export import ExportError, export_run
+
+        try:
+            print(f"wrote {export_run(args.run_dir, args.format, args.out)}")
+        except ExportError as exc:
+            print(f"cablecell: {exc}", file=sys.stderr)
+            return EXIT_CONFIG
+        return EXIT_OK
     try:
         if args.command == "build-fmu":
             from fmu.build import BuildError, build_fmu

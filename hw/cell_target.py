@@ -33,6 +33,7 @@ from plc.target import Target, TargetError
 
 from .ads.driver import AdsFeedback, AdsLost, TwinCatAds
 from .camera.udp import CameraReceiver
+from .can_log import CanLog, check_can_log_path
 from .vesc.driver import VescDriver
 from .virtual_cell import VirtualCell
 
@@ -65,13 +66,13 @@ class CellTarget(Target):
         self._virtual_wanted = virtual_cell
         self._ads_backend = ads_backend
         self._fmu_path = fmu_path
-        self._can_log_path = can_log
+        self._can_log_path = check_can_log_path(can_log) if can_log is not None else None  # before anything runs
         self.virtual: VirtualCell | None = None
         self.camera: CameraReceiver | None = None
         self.bus: can.BusABC | None = None
         self.vesc: VescDriver | None = None
         self.ads: TwinCatAds | None = None
-        self._can_log: can.CanutilsLogWriter | None = None
+        self._can_log: CanLog | None = None
         self._t0 = 0.0
         self._ads_fb = AdsFeedback(0.0, 0.0, 0.0, 0.0, 0.0, False, False, (True, True, True))
         self.fault = FaultCode.NONE  # the first communication fault, latched
@@ -93,7 +94,7 @@ class CellTarget(Target):
                 self.virtual = VirtualCell(self.cfg, io, self.camera.address, self._fmu_path, self._ads_backend)
                 self.virtual.start()
             if self._can_log_path is not None:
-                self._can_log = can.CanutilsLogWriter(self._can_log_path, channel=io.vesc.channel)
+                self._can_log = CanLog(self._can_log_path, io.vesc.channel)  # can.Logger: format from the suffix
             if self.virtual is not None:
                 # the emulated VESCs sit in the plant process: the segment is bridged over loopback
                 self.bus = self.virtual.driver_bus
@@ -101,7 +102,7 @@ class CellTarget(Target):
                 self.bus = can.Bus(interface=io.vesc.interface, channel=io.vesc.channel, bitrate=io.vesc.bitrate)
             self.vesc = VescDriver(self.bus, {"left": io.vesc.left, "right": io.vesc.right},
                                    io.vesc.status_timeout_s,
-                                   logger=self._can_log.on_message_received if self._can_log else None)
+                                   logger=self._can_log)  # every frame sent and received
             self.ads = TwinCatAds(io.ads)
             try:
                 self.ads.open()

@@ -17,6 +17,17 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
                    help="override one config value by its dotted path (repeatable)")
 
 
+def _can_log_path(text: str) -> Path:
+    """--can-log FILE: the format follows the suffix (python-can); an unknown one is refused here, before
+    anything runs."""
+    from hw.can_log import CanLogError, check_can_log_path
+
+    try:
+        return check_can_log_path(Path(text))
+    except CanLogError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="cablecell", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -29,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--target", choices=("fmu", "virtual", "hw"), default="fmu")
     r.add_argument("--out", type=Path, help="run directory (default runs/<controller>-<target>)")
     r.add_argument("--inject", action="append", default=[], metavar="KIND[:WHERE]@T[+DURATION]")
-    r.add_argument("--can-log", type=Path, help="record every CAN frame (virtual/hw)")
+    r.add_argument("--can-log", type=_can_log_path, help="record every CAN frame (virtual/hw)")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     _add_config_args(r)
 
@@ -45,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--modbus", metavar="HOST:PORT", help="listen address (default from config/line.yaml)")
     s.add_argument("--pace", type=float, default=1.0, metavar="REALTIME_FACTOR")
     s.add_argument("--inject", action="append", default=[], metavar="KIND[:WHERE]@T[+DURATION]")
-    s.add_argument("--can-log", type=Path)
+    s.add_argument("--can-log", type=_can_log_path)
     s.add_argument("--state-dir", type=Path, help="where cycle counters persist (default runs/serve)")
     s.add_argument("--max-cycles", type=int, default=0, help="stop after this many cycles (0: never)")
     _add_config_args(s)

@@ -27,6 +27,7 @@ import can
 
 from hw.ads.driver import AdsFeedback, AdsLost, TwinCatAds
 from hw.camera.udp import CameraReceiver
+from hw.can_log import CanLog, check_can_log_path
 from hw.vesc.driver import VescDriver
 from plc.config.schema import CellConfig, CellIo
 from plc.core.faults import FaultCode
@@ -46,12 +47,12 @@ class CellTarget(Target):
         """`io` defaults to cfg.cell, the real cell's I/O map."""
         self.cfg = cfg
         self.io = io or cfg.cell
-        self._can_log_path = can_log
+        self._can_log_path = check_can_log_path(can_log) if can_log is not None else None  # before anything runs
         self.camera: CameraReceiver | None = None
         self.bus: can.BusABC | None = None
         self.vesc: VescDriver | None = None
         self.ads: TwinCatAds | None = None
-        self._can_log: can.CanutilsLogWriter | None = None
+        self._can_log: CanLog | None = None
         self._t0 = 0.0
         self._ads_fb = AdsFeedback(0.0, 0.0, 0.0, 0.0, 0.0, False, False, (True, True, True))
         self.fault = FaultCode.NONE  # the first communication fault, latched
@@ -66,11 +67,11 @@ class CellTarget(Target):
         try:
             self.camera = CameraReceiver(io.camera.bind_host, io.camera.port)
             if self._can_log_path is not None:
-                self._can_log = can.CanutilsLogWriter(self._can_log_path, channel=io.vesc.channel)
+                self._can_log = CanLog(self._can_log_path, io.vesc.channel)  # can.Logger: format from the suffix
             self.bus = self._open_bus()
             self.vesc = VescDriver(self.bus, {"left": io.vesc.left, "right": io.vesc.right},
                                    io.vesc.status_timeout_s,
-                                   logger=self._can_log.on_message_received if self._can_log else None)
+                                   logger=self._can_log)  # every frame sent and received
             self.ads = TwinCatAds(io.ads)
             try:
                 self.ads.open()

@@ -15,7 +15,6 @@ from plc.methods.swing import SwingProgram
 from plc.program.fsm import TaskEvent
 from plc.program.fsm import TaskState as S
 
-
 HANG_A = 0.1  # ≈ the top current that holds 14 kg (≈ 100 N on the cable)
 
 

@@ -1,0 +1,206 @@
+"""Prometheus metrics of the cell (`serve --metrics HOST:PORT`, text format at `/metrics`).
+
+prometheus_client on a private `CollectorRegistry` per `LineMetrics` (no module-level state, so two
+servers in one process — tests — never share a series). What the scan owns is mirrored from the
+latest snapshot at scrape time by a custom collector (`update(snapshot)` only stores a reference):
+
+    cablecell_packml_state                       gauge    PackTags state number
+    cablecell_cycles_total                       counter  completed cycles (persisted, as Modbus 5–6)
+    cablecell_last_cycle_energy_joules           gauge    headline measure of the last cycle
+    cablecell_last_cycle_supply_energy_joules    gauge    supply measure of the last cycle
+    cablecell_energy_joules_total                counter  persisted sum of the headline measures
+    cablecell_supply_energy_joules_total         counter  persisted sum of the supply measures
+    cablecell_scan_overruns_total                counter  LineStatus.scan_overruns
+    cablecell_faults_total{code}                 counter  LineStatus.fault_counts (every code, 0 included)
+    cablecell_fault_code                         gauge    the current fault / stop reason (0 none)
+
+Counted here, by the owner's calls:
+
+    cablecell_scan_lateness_seconds              histogram  observe_lateness(s); 10 µs … 100 ms
+    cablecell_line_commands_total{command,result}  counter  count_command(command, accepted)
+
+The totals come from the snapshot, so they continue from the persisted values after a restart;
+until the first update() they are the values given to the constructor. A counter the snapshot
+mirrors may only decrease if the persisted record does (Prometheus reads that as a reset).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Iterable, Iterator
+from wsgiref.simple_server import WSGIRequestHandler, make_server
+
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest, make_wsgi_app
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.exposition import ThreadingWSGIServer
+from prometheus_client.registry import Collector
+
+from plc.faults import FaultCode
+from plc.line.packml import Command
+from plc.line.registers import CellStatus
+from plc.line.status import LineStatus, as_line_status
+
+log = logging.getLogger(__name__)
+
+METRICS_PATH = "/metrics"
+# Scan lateness: 10 µs to 100 ms, 1-2-5 steps (the 1 ms scan's interesting range is in the middle).
+LATENESS_BUCKETS: tuple[float, ...] = (
+    10e-6, 20e-6, 50e-6, 100e-6, 200e-6, 500e-6, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3, 100e-3,
+)
+RESULTS = ("accepted", "refused")
+_STOP_TIMEOUT_S = 10.0
+
+
+class MetricsError(RuntimeError):
+    pass
+
+
+class LineMetrics:
+    """The cell's metrics. `update()`, `observe_lateness()` and `count_command()` may be called from
+    any thread; `serve()` starts the HTTP endpoint on a daemon thread, `stop()` ends it."""
+
+    def __init__(self, *, cycles_done: int = 0, energy_total_J: float = 0.0,
+                 supply_energy_total_J: float = 0.0) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        self._snapshot = LineStatus(cycles_done=cycles_done, energy_total_J=energy_total_J,
+                                    supply_energy_total_J=supply_energy_total_J)
+        self._lateness = Histogram(
+            "cablecell_scan_lateness_seconds", "How late each scan started against its deadline",
+            buckets=LATENESS_BUCKETS, registry=self.registry,
+        )
+        self._commands = Counter(
+            "cablecell_line_commands", "PackML commands from the line by command and result",
+            ["command", "result"], registry=self.registry,
+        )
+        for command in Command:  # every series exists from the start (no gaps in rate())
+            for result in RESULTS:
+                self._commands.labels(command=command.name.lower(), result=result)
+        self.registry.register(_SnapshotCollector(self))
+        self._httpd: ThreadingWSGIServer | None = None
+        self._thread: threading.Thread | None = None
+
+    # -- the owner's side ---------------------------------------------------------------------------
+    def update(self, snapshot: LineStatus | CellStatus) -> None:
+        """The latest status (one reference store; read at scrape time)."""
+        self._snapshot = as_line_status(snapshot)
+
+    @property
+    def snapshot(self) -> LineStatus:
+        return self._snapshot
+
+    def observe_lateness(self, seconds: float) -> None:
+        """One scan's lateness (start time − deadline, s; negative values count in the first bucket)."""
+        self._lateness.observe(seconds)
+
+    def observe_lateness_many(self, values: Iterable[float]) -> None:
+        """A batch of lateness samples (e.g. drained from the scan's ring every second)."""
+        observe = self._lateness.observe
+        for seconds in values:
+            observe(seconds)
+
+    def count_command(self, command: Command | int, accepted: bool) -> None:
+        """One line command and whether the cell accepted it (from any line server)."""
+        try:
+            name = Command(command).name.lower()
+        except ValueError:
+            name = str(int(command))
+        self._commands.labels(command=name, result=RESULTS[0] if accepted else RESULTS[1]).inc()
+
+    def exposition(self) -> bytes:
+        """The Prometheus text format, as served at /metrics."""
+        return generate_latest(self.registry)
+
+    # -- HTTP ---------------------------------------------------------------------------------------
+    def serve(self, host: str, port: int) -> tuple[str, int]:
+        """Serve /metrics on host:port (0 picks a free port); returns the bound address."""
+        if self._httpd is not None:
+            raise MetricsError("already serving")
+        app = _only_metrics_path(make_wsgi_app(self.registry))
+        try:
+            httpd = make_server(host, port, app, ThreadingWSGIServer, handler_class=_LoggingHandler)
+        except OSError as exc:
+            raise MetricsError(f"cannot serve metrics on {host}:{port}: {exc}") from exc
+        self._httpd = httpd
+        self._thread = threading.Thread(target=httpd.serve_forever, kwargs={"poll_interval": 0.1},
+                                        name="line-metrics", daemon=True)
+        self._thread.start()
+        bound = httpd.server_address
+        log.info("metrics on http://%s:%d%s", bound[0], bound[1], METRICS_PATH)
+        return str(bound[0]), int(bound[1])
+
+    @property
+    def address(self) -> tuple[str, int]:
+        if self._httpd is None:
+            raise MetricsError("not serving")
+        bound = self._httpd.server_address
+        return str(bound[0]), int(bound[1])
+
+    def stop(self) -> None:
+        httpd, thread = self._httpd, self._thread
+        if httpd is None:
+            return
+        httpd.shutdown()
+        httpd.server_close()
+        if thread is not None:
+            thread.join(_STOP_TIMEOUT_S)
+        self._httpd = self._thread = None
+
+    def __enter__(self) -> LineMetrics:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class _SnapshotCollector(Collector):
+    """The snapshot's values as metric families, built at scrape time."""
+
+    def __init__(self, metrics: LineMetrics) -> None:
+        self._metrics = metrics
+
+    def collect(self) -> Iterator[Metric]:
+        s = self._metrics.snapshot
+        yield GaugeMetricFamily("cablecell_packml_state", "PackML state (PackTags v3 number)", value=int(s.state))
+        yield GaugeMetricFamily("cablecell_fault_code", "Current fault code / stop reason (0 none)",
+                                value=int(s.fault))
+        yield CounterMetricFamily("cablecell_cycles", "Completed cycles (persisted)", value=s.cycles_done)
+        yield GaugeMetricFamily("cablecell_last_cycle_energy_joules",
+                                "Headline energy of the last completed cycle (motors + brakes)",
+                                value=s.last_cycle_energy_J)
+        yield GaugeMetricFamily("cablecell_last_cycle_supply_energy_joules",
+                                "Supply energy of the last completed cycle", value=s.last_cycle_supply_energy_J)
+        yield CounterMetricFamily("cablecell_energy_joules", "Headline energy of all completed cycles (persisted)",
+                                  value=s.energy_total_J)
+        yield CounterMetricFamily("cablecell_supply_energy_joules",
+                                  "Supply energy of all completed cycles (persisted)", value=s.supply_energy_total_J)
+        yield CounterMetricFamily("cablecell_scan_overruns", "Scans that overran their period",
+                                  value=s.scan_overruns)
+        faults = CounterMetricFamily("cablecell_faults", "Faults by code", labels=["code"])
+        counts = {int(code): 0 for code in FaultCode if code is not FaultCode.NONE}
+        counts.update({int(code): int(n) for code, n in s.fault_counts})
+        for code in sorted(counts):
+            faults.add_metric([str(code)], counts[code])
+        yield faults
+
+    def describe(self) -> Iterator[Metric]:
+        return self.collect()
+
+
+def _only_metrics_path(app):  # type: ignore[no-untyped-def]
+    """The metrics at /metrics only; 404 elsewhere (a scraper's typo should not look like success)."""
+
+    def metrics_app(environ, start_response):  # type: ignore[no-untyped-def]
+        if environ.get("PATH_INFO", "") != METRICS_PATH:
+            start_response("404 Not Found", [("Content-Type", "text/plain; charset=utf-8")])
+            return [b"not found: the metrics are at /metrics\n"]
+        return app(environ, start_response)
+
+    return metrics_app
+
+
+class _LoggingHandler(WSGIRequestHandler):
+    """Requests to the debug log instead of stderr."""
+
+    def log_message(self, format: str, *args: object) -> None:  # noqa: A002 (the base class's name)
+        log.debug("metrics %s %s", self.address_string(), format % args)

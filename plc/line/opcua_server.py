@@ -69,7 +69,8 @@ from typing import Any
 from urllib.parse import urlparse
 
 from asyncua import Server, ua
-from asyncua.common.structures104 import new_struct, new_struct_field
+from asyncua.common.manage_nodes import create_encoding
+from asyncua.common.structures104 import new_struct_field
 from asyncua.crypto import cert_gen
 from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.internal_server import InternalServer
@@ -638,15 +639,25 @@ class OpcUaServer:
         Unit, Count, AccCount), here one entry for the boxes placed. The structure is defined in the
         server's own namespace (the PackML namespace is not loaded)."""
         ns = self.namespace_index
-        await new_struct(server, ua.NodeId(COUNT_TYPE, ns), ua.QualifiedName(COUNT_TYPE, ns), [
-            new_struct_field("ID", ua.VariantType.Int32),
-            new_struct_field("Name", ua.VariantType.String),
-            new_struct_field("Unit", ua.NodeId(ua.ObjectIds.EUInformation)),
-            new_struct_field("Count", ua.VariantType.Int32),
-            new_struct_field("AccCount", ua.VariantType.Int32),
-        ])
-        types = await server.load_data_type_definitions()
-        self._count_type = types[COUNT_TYPE]
+        base = server.nodes.base_structure_type
+        dtype = await base.add_data_type(ua.NodeId(COUNT_TYPE, ns), ua.QualifiedName(COUNT_TYPE, ns))
+        # A fixed encoding NodeId: the decoder registry asyncua keeps is process-wide, keyed by it.
+        encoding = await create_encoding(dtype, ua.NodeId(f"{COUNT_TYPE}.DefaultBinary", ns),
+                                         ua.QualifiedName("Default Binary", 0))
+        sdef = ua.StructureDefinition(
+            DefaultEncodingId=encoding.nodeid, BaseDataType=base.nodeid, StructureType=ua.StructureType.Structure,
+            Fields=[
+                new_struct_field("ID", ua.VariantType.Int32),
+                new_struct_field("Name", ua.VariantType.String),
+                new_struct_field("Unit", ua.NodeId(ua.ObjectIds.EUInformation)),
+                new_struct_field("Count", ua.VariantType.Int32),
+                new_struct_field("AccCount", ua.VariantType.Int32),
+            ],
+        )
+        await dtype.write_data_type_definition(sdef)
+        # Generates the Python class (skipped when an earlier server in this process made it already).
+        await server.load_data_type_definitions()
+        self._count_type = getattr(ua, COUNT_TYPE)
         value = self._count_value(LineStatus())
         node = await admin.add_variable(nid(PROD_PROCESSED_COUNT), qn(PROD_PROCESSED_COUNT), value,
                                         varianttype=ua.VariantType.ExtensionObject,

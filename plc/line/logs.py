@@ -34,6 +34,7 @@ from typing import Any, TextIO
 LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 FORMATS = ("text", "json")
 QUEUE_SIZE = 10_000
+STOP_TIMEOUT_S = 30.0  # stop() waits this long for the writer to make room
 CHATTY_LIBRARIES = ("asyncua", "pymodbus")
 TEXT_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
@@ -93,10 +94,17 @@ class _DroppingQueueHandler(logging.handlers.QueueHandler):
             self.dropped += 1
 
 
+class _Listener(logging.handlers.QueueListener):
+    """stop() waits for room for its sentinel (the queue may be full of records still to write)."""
+
+    def enqueue_sentinel(self) -> None:
+        self.queue.put(self._sentinel, timeout=STOP_TIMEOUT_S)
+
+
 class LoggingHandle:
     """What setup_logging() installed; stop() flushes the queue, closes the file, restores root."""
 
-    def __init__(self, handler: _DroppingQueueHandler, listener: logging.handlers.QueueListener,
+    def __init__(self, handler: _DroppingQueueHandler, listener: _Listener,
                  sink: logging.Handler, previous_level: int, library_levels: dict[str, int]) -> None:
         self.handler = handler
         self.listener = listener
@@ -154,7 +162,7 @@ def setup_logging(level: str | int = "INFO", file: Path | str | None = None, fmt
     sink.setFormatter(JsonFormatter() if fmt == "json" else logging.Formatter(TEXT_FORMAT))
     q: queue.Queue[logging.LogRecord] = queue.Queue(maxsize=queue_size)
     handler = _DroppingQueueHandler(q)
-    listener = logging.handlers.QueueListener(q, sink, respect_handler_level=False)
+    listener = _Listener(q, sink, respect_handler_level=False)
     root = logging.getLogger()
     previous = root.level
     library_levels: dict[str, int] = {}

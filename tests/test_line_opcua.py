@@ -66,6 +66,7 @@ class FakeCell:
         self.finish_execute = threading.Event()
         self.cycles = 0
         self.received: list[tuple[Command, str, bool]] = []
+        self.lost: list[SessionInfo] = []  # every on_cycle_session_lost call, as it came
         self.hold_fault = FaultCode.NONE
         self._queue: queue.SimpleQueue[tuple[Command, str, Future[bool]]] = queue.SimpleQueue()
         self._lost: queue.SimpleQueue[SessionInfo] = queue.SimpleQueue()
@@ -85,6 +86,7 @@ class FakeCell:
 
     def session_lost(self, info: SessionInfo) -> None:
         """on_cycle_session_lost: hold the cell with fault 12, as the serve loop will."""
+        self.lost.append(info)
         self._lost.put(info)
 
     @property
@@ -403,6 +405,7 @@ def test_a_submit_that_never_answers_is_bad_timeout(cell: FakeCell) -> None:
                 await line.close()
 
         asyncio.run(scenario())
+        never[0].set_result(True)  # a late answer: the owner's future was not cancelled
     finally:
         srv.stop()
     assert len(never) == 1
@@ -455,8 +458,8 @@ def test_the_cycle_session_closing_holds_the_cell(cell: FakeCell, server: OpcUaS
             await watcher.close()
 
     asyncio.run(scenario())
-    lost = [client for c, client, _ in cell.received if client.startswith("session lost")]
-    assert len(lost) == 2  # the starter, then the watcher that had resumed the cycle
+    assert len(cell.lost) == 2  # the starter, then the watcher that had resumed the cycle
+    assert cell.lost[0].session_id != cell.lost[1].session_id
 
 
 def test_a_dropped_connection_and_an_idle_subscribed_session_are_lost_sessions(cell: FakeCell) -> None:
@@ -489,7 +492,7 @@ def test_a_dropped_connection_and_an_idle_subscribed_session_are_lost_sessions(c
         asyncio.run(scenario())
     finally:
         srv.stop()
-    assert sum(client.startswith("session lost") for _, client, _ in cell.received) == 2
+    assert len(cell.lost) == 2
 
 
 def test_a_session_closing_after_its_cycle_ended_changes_nothing(cell: FakeCell, server: OpcUaServer) -> None:
@@ -505,7 +508,27 @@ def test_a_session_closing_after_its_cycle_ended_changes_nothing(cell: FakeCell,
         await wait_true(lambda: server.sessions() == (), "the session gone")
 
     asyncio.run(scenario())
-    assert not any(client.startswith("session lost") for _, client, _ in cell.received)
+    assert cell.lost == []
+
+
+def test_stopping_the_server_mid_cycle_is_not_a_lost_session(cell: FakeCell) -> None:
+    srv = make_server(cell)
+    srv.start()
+    try:
+        async def scenario() -> None:
+            line = await Line.connect(srv.endpoint_url)
+            await ready(line)
+            await line.command(Command.START)
+            await line.wait_state(State.EXECUTE)
+            assert srv.cycle_session is not None
+            await asyncio.to_thread(srv.stop)  # the serve loop shuts the line servers down
+            line.client.disconnect_socket()
+
+        asyncio.run(scenario())
+    finally:
+        srv.stop()
+    assert cell.lost == []
+    assert cell.state is State.EXECUTE
 
 
 # -- security -----------------------------------------------------------------------------------------

@@ -402,6 +402,7 @@ class OpcUaServer:
         self._poll_now: asyncio.Event | None = None
         self._server: Server | None = None
         self._ready = threading.Event()
+        self._stopping = False
         self._start_error: BaseException | None = None
         self._address: tuple[str, int] | None = None
         self._ns: int | None = None
@@ -416,6 +417,7 @@ class OpcUaServer:
         if self._thread is not None:
             raise OpcUaServerError("already started")
         self._ready.clear()
+        self._stopping = False
         self._start_error = None
         self._address = None
         self._thread = threading.Thread(target=self._run, name="line-opcua", daemon=True)
@@ -510,7 +512,7 @@ class OpcUaServer:
                 if self._cycle_session is not None and self._cycle_session.session_id == info.session_id:
                     lost, self._cycle_session = self._cycle_session, None
         log.info("OPC UA session %s %s (%r)", info.client, "opened" if opened else "closed", info.name)
-        if lost is not None:
+        if lost is not None and not self._stopping:
             log.warning("OPC UA session %s that started the cycle closed", lost.client)
             if self._on_cycle_session_lost is not None:
                 try:
@@ -578,6 +580,7 @@ class OpcUaServer:
                 poll.cancel()
                 await asyncio.gather(poll, return_exceptions=True)
         finally:
+            self._stopping = True  # sessions closed by the shutdown are not lost cycle sessions
             self._server = None
             await server.stop()
 
@@ -748,7 +751,8 @@ class OpcUaServer:
             if isinstance(result, ConcurrentFuture):
                 result = asyncio.wrap_future(result)
             if inspect.isawaitable(result):
-                accepted = bool(await asyncio.wait_for(result, self.config.submit_timeout_s))
+                # shielded: a timeout must not cancel the owner's future (its late answer would raise)
+                accepted = bool(await asyncio.wait_for(asyncio.shield(result), self.config.submit_timeout_s))
             else:
                 accepted = bool(result)
         except TimeoutError:

@@ -422,10 +422,10 @@ def test_a_plain_bool_submit_and_a_cell_status_source_work() -> None:
             line = await Line.connect(srv.endpoint_url)
             try:
                 assert await line.read("Admin/CyclesDone") == 7
-                await line.command(Command.RESET)
+                await line.call("BaseStateMachine/MachineState/ExecuteState/Reset")  # OPC 30050's place
                 await line.wait_state(State.RESETTING)
                 with pytest.raises(ua.uaerrors.BadInvalidState):
-                    await line.command(Command.RESET)
+                    await line.command(Command.RESET)  # DESIGN's place, refused in Resetting
             finally:
                 await line.close()
 

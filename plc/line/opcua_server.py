@@ -9,7 +9,7 @@ runs pymodbus. The address space is built in code (no nodeset file): an object `
       BaseStateMachine            CurrentState (LocalizedText, PackML state name; property Number)
                                   Abort(), Clear()
         MachineState              Stop(), Reset()
-          ExecuteState            Start(), Hold(), Unhold()
+          ExecuteState            Start(), Hold(), Unhold(), Reset() (OPC 30050's place for it)
       Status                      StateCurrent (Int32, PackTags state number), UnitModeCurrent (Int32),
                                   MachSpeed, CurMachSpeed (Float, cycles/min), EquipmentBlocked,
                                   EquipmentStarved (Boolean), BoxX, BoxY (Double, m)
@@ -357,6 +357,9 @@ METHODS: tuple[tuple[str, Command], ...] = (
     ("BaseStateMachine/MachineState/ExecuteState/Start", Command.START),
     ("BaseStateMachine/MachineState/ExecuteState/Hold", Command.HOLD),
     ("BaseStateMachine/MachineState/ExecuteState/Unhold", Command.UNHOLD),
+    # OPC 30050 §6.7.8 defines Reset on the execute state machine; DESIGN §4.4 puts it on MachineState.
+    # Both are offered (the same command), so clients written to either find it.
+    ("BaseStateMachine/MachineState/ExecuteState/Reset", Command.RESET),
 )
 OBJECTS: tuple[str, ...] = (
     "BaseStateMachine", "BaseStateMachine/MachineState", "BaseStateMachine/MachineState/ExecuteState",

@@ -39,7 +39,7 @@ def _xml_value(var: Var, value: float | int | bool) -> str:
     return str(int(value))
 
 
-def _start(var: Var, params: dict) -> float | int | bool | None:
+def _start(var: Var, params: Params) -> float | int | bool | None:
     return params[var.name] if var.causality == "parameter" else var.start
 
 
@@ -171,6 +171,7 @@ def lay_out_sources(unzipdir: Path, params: Params, step_s: float = 1e-3) -> Non
 def build_fmu(params: Params, out: Path | None = None, quiet: bool = True) -> Path:
     """Compile the plant FMU (sources + binary for this platform) with these parameter defaults."""
     import subprocess
+    from unittest import mock
 
     from fmpy.build import build_platform_binary
 
@@ -184,18 +185,14 @@ def build_fmu(params: Params, out: Path | None = None, quiet: bool = True) -> Pa
         options = {"CMAKE_C_STANDARD_LIBRARIES:STRING": "-lm", "CMAKE_C_FLAGS:STRING": "-O2 -std=c99"}
         try:
             if quiet:
-                real_call = subprocess.check_call
-
-                def _quiet(cmd, **kw):  # cmake's chatter only matters when it fails
+                def _quiet(cmd: list[str], **kw: object) -> None:  # cmake's chatter only matters when it fails
                     proc = subprocess.run(cmd, capture_output=True, text=True)
                     if proc.returncode:
                         raise BuildError(f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
 
-                subprocess.check_call = _quiet
-                try:
+                # fmpy's build calls subprocess.check_call(cmd): swapped for the build only, restored after
+                with mock.patch.object(subprocess, "check_call", _quiet):
                     build_platform_binary(unzipdir, build_dir=build_dir, cmake_options=options)
-                finally:
-                    subprocess.check_call = real_call
             else:
                 build_platform_binary(unzipdir, build_dir=build_dir, cmake_options=options)
         except FileNotFoundError as exc:

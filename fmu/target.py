@@ -18,7 +18,7 @@ from fmpy.logging import addLoggerProxy
 
 from fmu.variables import BY_NAME, VARIABLES, Params, value_reference
 from plc.core.faults import FaultCode
-from plc.core.images import MOTORS, InputImage, MotorFeedback, OutputImage
+from plc.core.images import MOTORS, DriveMode, InputImage, MotorFeedback, OutputImage
 from plc.core.target import Target, TargetError
 
 _IN_REAL = tuple(f"{m}.{f}" for m in MOTORS for f in ("current_set", "speed_set"))
@@ -36,7 +36,7 @@ _OUT_INT = ("camera.frame",)
 _OUT_BOOL = (*(f"{m}.brake_engaged" for m in MOTORS), *TRUTH_BOOL, *(f"{m}.drive_fault" for m in MOTORS))
 
 
-def _vrs(names: tuple[str, ...]):
+def _vrs(names: tuple[str, ...]) -> ctypes.Array[c_uint]:
     return (c_uint * len(names))(*(value_reference(n) for n in names))
 
 
@@ -63,8 +63,8 @@ class FmuTarget(Target):
     def start(self) -> None:
         md = read_model_description(str(self.fmu_path))
         self._unzipdir = extract(str(self.fmu_path), unzipdir=tempfile.mkdtemp(prefix="cablecell-plant-"))
-        self._slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
-                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
+        self._slave = slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
+                                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
         self._logger = fmi2CallbackLoggerTYPE(self._on_log)
         callbacks = fmi2CallbackFunctions()
         callbacks.logger = self._logger
@@ -72,16 +72,16 @@ class FmuTarget(Target):
         callbacks.freeMemory = defaultCallbacks.freeMemory
         addLoggerProxy(ctypes.byref(callbacks))  # formats the C varargs before they reach Python
         self._callbacks = callbacks
-        self._slave.instantiate(callbacks=callbacks)
-        self._bind_raw()
-        self._initialise()
+        slave.instantiate(callbacks=callbacks)
+        self._bind_raw(slave)
+        self._initialise(slave)
 
     def _on_log(self, env, instance, status, category, message, *args):
         self._last_log = message.decode(errors="replace") if message else ""
 
-    def _bind_raw(self) -> None:
-        dll = self._slave.dll
-        comp = self._slave.component
+    def _bind_raw(self, slave: FMU2Slave) -> None:
+        dll = slave.dll
+        comp = slave.component
         self._comp = c_void_p(comp) if not isinstance(comp, c_void_p) else comp
         for fname in ("fmi2SetReal", "fmi2GetReal"):
             fn = getattr(dll, fname)
@@ -104,8 +104,7 @@ class FmuTarget(Target):
         self._vr_out_int, self._out_int = _vrs(_OUT_INT), (c_int * len(_OUT_INT))()
         self._vr_out_bool, self._out_bool = _vrs(_OUT_BOOL), (c_int * len(_OUT_BOOL))()
 
-    def _initialise(self) -> None:
-        s = self._slave
+    def _initialise(self, s: FMU2Slave) -> None:
         s.setupExperiment(startTime=0.0)
         params = self.parameters
         reals = [(value_reference(n), float(v)) for n, v in params.items() if BY_NAME[n].type == "Real"]
@@ -120,15 +119,23 @@ class FmuTarget(Target):
         self._cam_frame = -1
         self._cam_t = 0.0
         self._frames = 0
-        self._last_modes = self._last_coils = None  # the FMU's start values are not assumed
+        # the FMU's start values are not assumed
+        self._last_modes: tuple[DriveMode, DriveMode, DriveMode] | None = None
+        self._last_coils: tuple[bool, bool, bool] | None = None
         self._fetch()
 
     def reset_scenario(self) -> None:
         """Back to the start position: fmi2Reset and initialise again (same instance, same library)."""
-        self._slave.reset()
+        slave = self._started()
+        slave.reset()
         for name, value in self._faults.items():
             self._faults[name] = False if isinstance(value, bool) else 0.0
-        self._initialise()
+        self._initialise(slave)
+
+    def _started(self) -> FMU2Slave:
+        """The FMU instance start() made, for the calls outside the scan that go through fmpy's wrappers."""
+        assert self._slave is not None, "plant FMU not started"
+        return self._slave
 
     def close(self) -> None:
         if self._slave is not None:
@@ -223,11 +230,11 @@ class FmuTarget(Target):
     def inject(self, kind: str, where: str | None, active: bool) -> bool:
         """Plant faults: drive_fault:M, cable_slack:M (a length slips off the drum), camera_dropout."""
         if kind == "drive_fault" and where in MOTORS:
-            self._slave.setBoolean([value_reference(f"fault.drive_{where}")], [active])
+            self._started().setBoolean([value_reference(f"fault.drive_{where}")], [active])
         elif kind == "cable_slack" and where in MOTORS:
-            self._slave.setReal([value_reference(f"fault.slack_{where}")], [0.05 if active else 0.0])
+            self._started().setReal([value_reference(f"fault.slack_{where}")], [0.05 if active else 0.0])
         elif kind == "camera_dropout":
-            self._slave.setBoolean([value_reference("fault.camera_dropout")], [active])
+            self._started().setBoolean([value_reference("fault.camera_dropout")], [active])
         else:
             return False
         self._faults[f"{kind}:{where}"] = active

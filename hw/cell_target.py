@@ -41,6 +41,13 @@ class CellTarget(Target):
 
     name = "hw"
 
+    # the drivers the scan uses, bound by start() once all of them are open, so that read() and
+    # write() need no narrowing; they are the objects `vesc`, `ads` and `camera` hold, which stay
+    # Optional for close() (before start(), read() and write() raise AttributeError, as on None)
+    _vesc: VescDriver
+    _ads: TwinCatAds
+    _camera: CameraReceiver
+
     def __init__(self, cfg: CellConfig, io: CellIo | None = None, *, can_log: Path | None = None,
                  profile: bool = False):
         """`io` defaults to cfg.cell, the real cell's I/O map."""
@@ -64,34 +71,35 @@ class CellTarget(Target):
     def start(self) -> None:
         io = self.io
         try:
-            self.camera = CameraReceiver(io.camera.bind_host, io.camera.port)
+            self.camera = camera = CameraReceiver(io.camera.bind_host, io.camera.port)
             if self._can_log_path is not None:
                 self._can_log = can.CanutilsLogWriter(self._can_log_path, channel=io.vesc.channel)
             self.bus = self._open_bus()
-            self.vesc = VescDriver(self.bus, {"left": io.vesc.left, "right": io.vesc.right},
-                                   io.vesc.status_timeout_s,
-                                   logger=self._can_log.on_message_received if self._can_log else None)
-            self.ads = TwinCatAds(io.ads)
+            self.vesc = vesc = VescDriver(self.bus, {"left": io.vesc.left, "right": io.vesc.right},
+                                          io.vesc.status_timeout_s,
+                                          logger=self._can_log.on_message_received if self._can_log else None)
+            self.ads = ads = TwinCatAds(io.ads)
             try:
-                self.ads.open()
+                ads.open()
             except Exception as exc:
                 raise TargetError(f"ADS connection to {io.ads.ams_net_id} failed: {exc}",
                                   FaultCode.ADS_LOST) from exc
             self._t0 = time.monotonic()
-            self._wait_first_status()
+            self._wait_first_status(vesc)
         except BaseException:
             self.close()
             raise
+        self._vesc, self._ads, self._camera = vesc, ads, camera
 
-    def _wait_first_status(self, timeout_s: float = 2.0) -> None:
+    def _wait_first_status(self, vesc: VescDriver, timeout_s: float = 2.0) -> None:
         """The first read() must succeed: wait (bounded) until both VESCs have reported."""
         deadline = time.monotonic() + timeout_s
         while True:
-            self.vesc.poll()
-            if all(self.vesc.feedback(s).age_s <= self.io.vesc.status_timeout_s for s in _SIDES):
+            vesc.poll()
+            if all(vesc.feedback(s).age_s <= self.io.vesc.status_timeout_s for s in _SIDES):
                 return
             if time.monotonic() > deadline:
-                missing = [s for s in _SIDES if self.vesc.feedback(s).age_s > self.io.vesc.status_timeout_s]
+                missing = [s for s in _SIDES if vesc.feedback(s).age_s > self.io.vesc.status_timeout_s]
                 raise TargetError(f"no VESC status from {missing} on {self.io.vesc.channel}",
                                   FaultCode.DRIVE_STALE)
             time.sleep(0.001)
@@ -138,18 +146,18 @@ class CellTarget(Target):
     def read(self) -> InputImage:
         prof = self.profile
         c0 = time.perf_counter()
-        self.vesc.poll()
-        left, right = self.vesc.feedback("left"), self.vesc.feedback("right")
+        self._vesc.poll()
+        left, right = self._vesc.feedback("left"), self._vesc.feedback("right")
         c1 = time.perf_counter()
         t = time.monotonic() - self._t0
         ads_age = 0.0
         try:
-            self._ads_fb = self.ads.read()
+            self._ads_fb = self._ads.read()
         except AdsLost:
             self._latch(FaultCode.ADS_LOST, t)
             ads_age = float("inf")
         c2 = time.perf_counter()
-        cam = self.camera.poll()
+        cam = self._camera.poll()
         c3 = time.perf_counter()
         if prof is not None:
             prof["vesc_read"].append(c1 - c0)
@@ -175,13 +183,13 @@ class CellTarget(Target):
         if self.fault != FaultCode.NONE:
             out = SAFE_OUTPUT
         c0 = time.perf_counter()
-        self.vesc.send("left", out.left)
-        self.vesc.send("right", out.right)
+        self._vesc.send("left", out.left)
+        self._vesc.send("right", out.right)
         c1 = time.perf_counter()
-        if self.vesc.bus_error:
+        if self._vesc.bus_error:
             self._latch(FaultCode.CAN_LOST, time.monotonic() - self._t0)
         try:
-            self.ads.write(out.top, (out.top.brake_coil, out.left.brake_coil, out.right.brake_coil))
+            self._ads.write(out.top, (out.top.brake_coil, out.left.brake_coil, out.right.brake_coil))
         except AdsLost:
             self._latch(FaultCode.ADS_LOST, time.monotonic() - self._t0)
         if self.profile is not None:

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import ctypes
 import struct
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple, NoReturn, TypeVar
 
 import pyads
 from pyads import constants, structs
@@ -31,6 +32,7 @@ from plc.config.schema import AdsLink
 from plc.core.images import DriveMode, MotorCommand
 
 ADS_ERRORS = (pyads.ADSError, OSError, KeyError)  # KeyError: pyads' error-code table on odd codes
+_T = TypeVar("_T")
 
 
 # records built per scan or per frame are NamedTuples, as plc/image.py's: ≈ 3× cheaper than frozen dataclasses
@@ -94,7 +96,7 @@ class _SumRequest:
                       ctypes.byref(self._r), ctypes.c_ulong(len(self.wbuf)), ctypes.byref(self._w),
                       ctypes.byref(self._nread))
 
-    def __call__(self, dll, port: int, addr: ctypes.pointer) -> str | None:
+    def __call__(self, dll, port: int, addr: ctypes._Pointer[structs.SAmsAddr]) -> str | None:
         """One round trip; None when every sub-request succeeded, else the first error's text."""
         err = dll.AdsSyncReadWriteReqEx2(port, addr, *self._args)
         if err:
@@ -114,6 +116,22 @@ class _SumRequest:
         self.data.pack_into(self.wbuf, self._header_len, *values)
 
 
+class _NotBuilt(_SumRequest):
+    """Stands in for the two sum requests until open() has built them, so that they are never None
+    (read() and write() then need no narrowing). It is never sent: with no connection the round trip
+    raises AdsLost("ADS not connected") first, so read() and write() before open() raise what they
+    raise after close()."""
+
+    def __init__(self) -> None:
+        super().__init__(constants.ADSIGRP_SUMUP_READ, [], [])  # no sub-requests, no data
+
+    def pack(self, *values) -> None:
+        pass  # no data to pack: write() goes on to the round trip, which raises AdsLost
+
+
+_NOT_BUILT = _NotBuilt()
+
+
 class TwinCatAds:
     def __init__(self, link: AdsLink):
         self.link = link
@@ -125,10 +143,10 @@ class TwinCatAds:
                             v.coil_right, v.heartbeat]
         self._v = v
         self._conn: pyads.Connection | None = None
-        self._sum_read: _SumRequest | None = None
-        self._sum_write: _SumRequest | None = None
+        self._sum_read: _SumRequest = _NOT_BUILT  # built by open()
+        self._sum_write: _SumRequest = _NOT_BUILT
         self._port = 0  # pyads' local AMS port of the open connection
-        self._addr = None
+        self._addr: ctypes._Pointer[structs.SAmsAddr] | None = None
         self._heartbeat = 0
         self.round_trips = 0
         self.lost = False
@@ -188,7 +206,7 @@ class TwinCatAds:
 
     def safe(self) -> None:
         """Best effort: drive disabled, coils off. The PLC watchdog covers us if this fails."""
-        if self._conn is None or self.lost or self._sum_write is None:
+        if self._conn is None or self.lost or self._sum_write is _NOT_BUILT:
             return
         try:
             self.write(MotorCommand(), (False, False, False))
@@ -203,7 +221,7 @@ class TwinCatAds:
                 pass  # the route is gone with the connection; nothing left to release
             self._conn = None
 
-    def _round_trip(self, fn, *args):
+    def _round_trip(self, fn: Callable[..., _T], *args: object) -> _T:
         if self.lost or self._conn is None:
             raise AdsLost(self.error or "ADS not connected")
         try:
@@ -213,7 +231,7 @@ class TwinCatAds:
         self.round_trips += 1
         return out
 
-    def _fail(self, message: str):
+    def _fail(self, message: str) -> NoReturn:
         self.lost = True
         self.error = message
         raise AdsLost(message)

@@ -141,6 +141,7 @@ class AmsServer:
         """Serve from `sel`: each registered key's data is a zero-argument callable."""
         if self._listener is None:
             self.bind()
+        assert self._listener is not None  # bind() made it
         self._sel = sel
         sel.register(self._listener, selectors.EVENT_READ, self._accept)
 
@@ -153,12 +154,15 @@ class AmsServer:
 
     def _serve_forever(self) -> None:
         sel = self._sel
+        assert sel is not None  # attach() set it before this thread started
         while not self._stop.is_set():
             for key, _ in sel.select(0.05):
                 with self.lock:
                     key.data()
 
     def _accept(self) -> None:
+        # registered by attach(), which set both; called once per client connection, not per request
+        assert self._listener is not None and self._sel is not None
         try:
             sock, _ = self._listener.accept()
         except BlockingIOError:
@@ -172,6 +176,7 @@ class AmsServer:
     def _drop(self, client: _Client) -> None:
         fd = client.sock.fileno()
         if fd >= 0:
+            assert self._sel is not None  # a client exists only once _accept() registered it in attach()'s selector
             try:
                 self._sel.unregister(client.sock)
             except (KeyError, ValueError):
@@ -262,17 +267,22 @@ class AmsServer:
     def _sum_read(self, n: int, wdata: bytes) -> bytes:
         hit = self._sum_read_cache.get(wdata)
         if hit is None:
-            results, chunks, vars_ok = [], [], []
+            results: list[int] = []
+            chunks: list[bytes] = []
+            found: list[AmsVariable] = []
             for k in range(n):
                 group, offset, size = _SUB.unpack_from(wdata, 12 * k)
                 var = self._lookup(group, offset)
-                ok = var is not None and len(var.value) == size
-                results.append(ERR_NONE if ok else (ERR_INVALID_SIZE if var is not None else ERR_SYMBOL_NOT_FOUND))
-                chunks.append(var.value if ok else bytes(size))  # TwinCAT keeps every slot's size
-                vars_ok.append(var if ok else None)
-            if all(v is not None for v in vars_ok):
+                if var is not None and len(var.value) == size:
+                    results.append(ERR_NONE)
+                    chunks.append(var.value)
+                    found.append(var)
+                else:
+                    results.append(ERR_INVALID_SIZE if var is not None else ERR_SYMBOL_NOT_FOUND)
+                    chunks.append(bytes(size))  # TwinCAT keeps every slot's size
+            if len(found) == n:
                 # the same request arrives every scan: remember it parsed
-                self._sum_read_cache[wdata] = (vars_ok, n)
+                self._sum_read_cache[wdata] = (found, n)
             data = struct.pack(f"<{n}I", *results) + b"".join(chunks)
             return _U32X2.pack(ERR_NONE, len(data)) + data
         variables, _ = hit

@@ -201,6 +201,7 @@ class VirtualCell:
         return TRUTH_NAMES
 
     def truth(self) -> dict[str, float]:
+        assert self._block is not None, "virtual cell not running"  # made by start(), freed by stop()
         row = self._block.read()
         return dict(zip(TRUTH_NAMES, row[_N_HEAD:], strict=True))
 
@@ -264,6 +265,14 @@ def _tune_process() -> None:
 class PlantSide:
     """Runs in the plant process: the plant, the emulated devices and their servers, one loop."""
 
+    # made by start(), which runs before the loop; the step and the requests use them as they are
+    # (no narrowing per step). The PLC and the gateway hold nothing to release; `_plant` and
+    # `_camera` are the objects `plant` and `camera` hold, which stay Optional for close().
+    plc: TwinCatEmulator
+    gateway: CanGateway
+    _plant: FmuTarget
+    _camera: CameraEmulator
+
     def __init__(self, cfg: CellConfig, io: CellIo, camera_destination: tuple[str, int], fmu_path: Path,
                  ads_backend: str, block: SeqlockBlock):
         self.cfg, self.io = cfg, io
@@ -276,11 +285,9 @@ class PlantSide:
         self.sel = selectors.SelectSelector()  # µs timeouts (epoll rounds them up to whole ms)
         self.plant: FmuTarget | None = None
         self.ads: AmsServer | AdsServer | None = None
-        self.plc: TwinCatEmulator | None = None
         self.vescs: dict[str, VescEmulator] = {}
         self.camera: CameraEmulator | None = None
         self.link: LoopbackCanBus | None = None
-        self.gateway: CanGateway | None = None
         self._buses: list[can.BusABC] = []
         self.steps = 0
         self.late_steps = 0
@@ -292,9 +299,9 @@ class PlantSide:
         self._step_ns: collections.deque[int] = collections.deque(maxlen=100_000)  # recent step durations
 
     def start(self, can_peer: tuple[str, int]) -> tuple[str, int]:
-        self.plant = FmuTarget(parameter_values(self.cfg.model_dump(mode="python")), self.cfg.scan.period_s,
-                               self._fmu_path)
-        self.plant.start()
+        self.plant = self._plant = FmuTarget(parameter_values(self.cfg.model_dump(mode="python")),
+                                             self.cfg.scan.period_s, self._fmu_path)
+        self._plant.start()
         v = self.io.vesc
         hub = can.Bus(interface="virtual", channel=v.channel, receive_own_messages=False)
         self._buses.append(hub)
@@ -304,7 +311,7 @@ class PlantSide:
             self.vescs[name] = VescEmulator(bus, getattr(v, name), v.status_rate_hz,
                                             self.io.virtual.command_timeout_s, v.supply_voltage_V)
         self.link = LoopbackCanBus(channel=v.channel)
-        self.link.connect_to(tuple(can_peer))
+        self.link.connect_to(can_peer)
         self.gateway = CanGateway(self.link, hub)
         # CAN commands are taken off the link at the start of each step, not on arrival: the plant
         # samples its inputs only there, and waking this (real-time) process for every frame
@@ -317,7 +324,7 @@ class PlantSide:
             self.ads.attach(self.sel)
         self.plc = TwinCatEmulator(self.ads, self.io.ads.variables, self.io.ads.watchdog_s)
         self.plc.install()
-        self.camera = CameraEmulator(self._camera_destination)
+        self.camera = self._camera = CameraEmulator(self._camera_destination)
         self._step(0, 0.0)  # feedback variables and first status exist before any driver reads
         return self.link.address
 
@@ -387,15 +394,16 @@ class PlantSide:
         if op == "stop":
             self._running = False
             st = self._step_ns
+            assert self.ads is not None  # start() made it; close() runs after the loop
             return {"steps": self.steps, "late_steps": self.late_steps,
                     "can_in": self.gateway.forwarded_in, "can_out": self.gateway.forwarded_out,
-                    "ads_requests": self.ads.requests, "camera_sent": self.camera.sent,
+                    "ads_requests": self.ads.requests, "camera_sent": self._camera.sent,
                     "step_us_p50": percentile_us(st, 50) if st else None,
                     "step_us_p99": percentile_us(st, 99) if st else None}
         if op == "inject":
             return self.inject(*msg[1:])
         if op == "reset":
-            self.plant.reset_scenario()
+            self._plant.reset_scenario()
             self._cam_frame = -1
             return None
         if op == "inspect":
@@ -409,7 +417,7 @@ class PlantSide:
         to back with no new command in between, and on plant time that would look like a dead scan."""
         t = k * self.period_s  # plant time of this step's start, never accumulated
         self._t_dev = t_dev
-        plant, plc = self.plant, self.plc
+        plant, plc = self._plant, self.plc
         self.gateway.from_link()  # commands that came in since the last poll
         top, coils = plc.commands(t_dev)
         left = self.vescs["left"].poll_commands(t_dev)
@@ -432,7 +440,7 @@ class PlantSide:
         if img.camera_frame != self._cam_frame:
             self._cam_frame = img.camera_frame
             if not math.isnan(img.camera_x_m):
-                self.camera.send(img.camera_frame, t_after, img.camera_x_m, img.camera_y_m)
+                self._camera.send(img.camera_frame, t_after, img.camera_x_m, img.camera_y_m)
         self.steps += 1
         head = self._head
         head[_STEPS], head[_LATE], head[_PLANT_T] = self.steps, self.late_steps, t_after
@@ -445,12 +453,13 @@ class PlantSide:
             return True
         if kind == "ads_loss":
             if active:
+                assert self.ads is not None  # start() made it; close() runs after the loop
                 self.ads.drop_clients()
             return True
         if kind == "drive_fault" and where == "top":
             self.plc.drive_error = active  # the AX5203 reports its error through the PLC
         if kind in ("drive_fault", "cable_slack", "camera_dropout") and (where in MOTORS or not where):
-            return self.plant.inject(kind, where, active)
+            return self._plant.inject(kind, where, active)
         return False
 
     def inspect(self) -> dict:

@@ -26,6 +26,8 @@ class SeqlockBlock:
         self.owner = name is None
         self.shm = shared_memory.SharedMemory(name=name, create=self.owner, size=size if self.owner else 0)
         buf = self.shm.buf
+        assert buf is not None  # None only once the block is closed
+        self._buf = buf  # the mapping's own view (shm.buf), released by shm.close()
         self._seq = buf[0:_F64].cast("Q")
         self._vals = buf[_F64:_F64 * (1 + n_values)].cast("d")
         self._text = buf[_F64 * (1 + n_values):_F64 * (1 + n_values) + TEXT_BYTES]
@@ -43,7 +45,7 @@ class SeqlockBlock:
         seq = self._seq
         s = seq[0] + 1
         seq[0] = s  # odd: a write is in progress
-        self._pack.pack_into(self.shm.buf, _F64, *values)
+        self._pack.pack_into(self._buf, _F64, *values)
         seq[0] = s + 1
 
     def write_at(self, index: int, value: float) -> None:

@@ -44,6 +44,7 @@ class VirtualCellTarget(CellTarget):
         self.virtual = VirtualCell(self.cfg, self.io, self.camera.address, self._fmu_path, self._ads_backend)
         self.virtual.start()
         # the emulated VESCs sit in the plant process: the segment is bridged over loopback
+        assert self.virtual.driver_bus is not None  # start() made it (or raised)
         return self.virtual.driver_bus
 
     def _close_bus(self, bus: can.BusABC) -> None:

@@ -3,8 +3,6 @@ run directory (summary.json, trace.csv, report.md, plots)."""
 
 from __future__ import annotations
 
-import bisect
-import math
 import sys
 import time
 from dataclasses import dataclass
@@ -15,13 +13,13 @@ from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_FAULT, EXIT_OK
 from plc.app.registry import make_program, make_target
 from plc.config.schema import CellConfig
 from plc.core.faults import FaultCode
-from plc.core.images import MOTORS
 from plc.core.scanned import Scanned
 from plc.core.target import Target, TargetError
 from plc.program.frame import Program
 from plc.program.fsm import TaskState
 from plc.record.energy import EnergyMeter
 from plc.record.files import write_json_atomic
+from plc.record.summary import build_summary, energy_table
 from plc.record.trace import TraceWriter
 from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injections
 from plc.runtime.scan import ScanRuntime, ScanStats
@@ -83,7 +81,7 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
     target = target or make_target(cfg, target_kind, can_log)
     check_injections(list(injections), target.name)
     program = make_program(cfg, controller, ptp_total_s)
-    meter = EnergyMeter(cfg)
+    meter = EnergyMeter(cfg, paced=not target.simulated_time)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     try:
@@ -132,132 +130,6 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
 
         write_run_report(out_dir, summary, trace)
     return result
-
-
-def _truth_series(trace: TraceWriter, name: str) -> list[float]:
-    return trace.column(name) if name in trace.columns else []
-
-
-def build_summary(cfg: CellConfig, controller: str, target: Target, program: Program, meter: EnergyMeter,
-                  stats: ScanStats, trace: TraceWriter, injector: Injector, target_failed: bool = False) -> dict:
-    period = cfg.scan.period_s
-    order = [f.event for f in program.firings]
-    phases = meter.phase_table(order)
-    motors = {}
-    for k, m in enumerate(MOTORS):
-        row = phases[k]
-        # what falls outside the paper's phases: the startup before monitor 1 (drives enabling,
-        # brakes releasing) and anything after the last monitor; phases + these = total
-        outside = row.get("0-1", 0.0) + sum(v for key, v in row.items() if key.endswith("-end"))
-        motors[m] = {"phases": {key: round(v, 4) for key, v in row.items() if not key.endswith("-end")
-                                and key != "0-1"},
-                     "outside_phases": round(outside, 4),
-                     "total": round(meter.consumed[k], 4), "net": round(meter.net[k], 4)}
-    energy = {
-        "motors": motors,
-        "brakes": {m: round(meter.brakes[k], 4) for k, m in enumerate(MOTORS)},
-        "brake_on_s": {m: round(meter.coil_on_s[k], 4) for k, m in enumerate(MOTORS)},
-        "motors_total": round(meter.motors_total, 4),
-        "brakes_total": round(meter.brakes_total, 4),
-        "total": round(meter.motors_total + meter.brakes_total, 4),
-    }
-    half_h = cfg.box.height_m / 2
-    truth = target.truth() if target.simulated_time else None
-    if truth:
-        fx, fy = truth["truth.x"], truth["truth.y"]
-        energy["truth"] = {m: round(truth[f"truth.energy_{m}"], 4) for m in MOTORS}
-        energy["copper"] = {m: round(truth[f"truth.copper_{m}"], 4) for m in MOTORS}
-        peak = {m: round(max(_truth_series(trace, f"truth.tension_{m}") or [0.0]), 2) for m in MOTORS}
-    else:
-        fx, fy = program.est.x, program.est.y
-        peak = {m: round(program.est.tension_peak_N[k], 2) for k, m in enumerate(MOTORS)}
-    fault = None
-    if program.fault is not None:
-        f = program.fault
-        t_inj = injector.first_time_s
-        # kind: what went wrong — the injected fault when one was injected (DESIGN: camera_dropout,
-        # code 3), else the detected one; detected_as: what the cell's monitors saw
-        injected_kind = injector.applied[0][0].kind if injector.applied else None
-        fault = {"kind": injected_kind or f.kind, "detected_as": f.kind, "code": int(f.code),
-                 "t": round(f.t_s, 4), "state": f.state.name.lower(),
-                 "detected_after_ms": round((f.t_s - t_inj) * 1000, 1) if t_inj is not None else None,
-                 "safe_state": None, "brakes_confirmed": None,
-                 "injected": [i.label for i, _ in injector.applied] or None}
-        fault["safe_state"], fault["brakes_confirmed"] = _safe_state(program, trace, f.t_s, period,
-                                                                     target_failed)
-        if truth:
-            ys = _truth_series(trace, "truth.y")
-            i0 = min(_row_at(trace, f.t_s), len(ys) - 1)
-            fault["box_drop_mm"] = round(max(0.0, (ys[i0] - min(ys[i0:])) * 1000), 2)
-    t_end = stats.scans * period
-    task_time = (program.firings[-1].t_s - program.firings[0].t_s) if len(program.firings) >= 2 else None
-    summary = {
-        "controller": controller,
-        "target": target.name,
-        "completed": program.completed,
-        "sim_time_s": round(t_end, 6),
-        "task_time_s": round(task_time, 4) if task_time is not None else None,
-        "wall_time_s": round(stats.wall_time_s, 4),
-        "scans": stats.scans,
-        "scan_period_s": period,
-        "target_position": {"x": cfg.task.target_x, "y": half_h},
-        "final_position": {"x": round(fx, 6), "y": round(fy, 6)},
-        "placement_error_mm": round(math.hypot(fx - cfg.task.target_x, fy - half_h) * 1000, 4),
-        "monitors": [{"id": f.event, "t": round(f.t_s, 4), "name": f.name} for f in program.firings],
-        "energy_J": energy,
-        "scan": {"exec_us_p50": round(stats.percentile_us(stats.exec_ns, 50), 2),
-                 "exec_us_p99": round(stats.percentile_us(stats.exec_ns, 99), 2),
-                 "overruns": stats.overruns,
-                 "lateness_us_p50": _lateness(stats, 50), "lateness_us_p99": _lateness(stats, 99)},
-        "cell": {"box_m": [cfg.box.width_m, cfg.box.height_m],
-                 "neighbour": {"centre_m": list(cfg.neighbour.centre_m), "width_m": cfg.neighbour.width_m,
-                               "height_m": cfg.neighbour.height_m},
-                 "cable_break_load_N": cfg.cable.break_load_N},
-        "peak_tension_N": peak,
-        "peak_tension_source": "plant" if truth else "estimate from motor current (braked cables not seen)",
-        "fault": fault,
-        "io": target.io_counters(),
-        "config": {"payload.mass": cfg.payload.mass, "payload.x0": cfg.payload.x0, "payload.y0": cfg.payload.y0,
-                   "task.target_x": cfg.task.target_x, "task.lift_height": cfg.task.lift_height,
-                   **({"ptp.far_side": cfg.ptp.far_side} if controller == "ptp" else {})},
-    }
-    return summary
-
-
-def _row_at(trace: TraceWriter, t_s: float) -> int:
-    """Index of the first trace row at or after t_s. Rows are found by their time, not t/period: on a
-    paced target skipped deadlines leave fewer rows than t/period."""
-    return bisect.bisect_left(trace.column("t"), t_s - 1e-9)
-
-
-def _lateness(stats: ScanStats, q: float) -> float | None:
-    return round(stats.percentile_us(stats.lateness_ns, q), 1) if stats.lateness_ns else None
-
-
-def _safe_state(program: Program, trace: TraceWriter, t_fault: float, period: float,
-                target_failed: bool = False) -> tuple[bool, bool]:
-    """(safe, brakes_confirmed). Safe = from the fault scan on every drive disabled and every coil off,
-    and the brakes report engaged by the end of the run — unless the fault is the loss of the very link
-    that carries the brake feedback (ADS): then the PLC's own watchdog drops the coils and the cell
-    cannot confirm it, which brakes_confirmed=False says."""
-    i0 = _row_at(trace, t_fault)
-    cols = [trace.columns.index(f"{m}.{f}") for m in MOTORS for f in ("mode", "brake_coil")]
-    rows = trace.rows[i0:]
-    # a failed target gets the safe output image written by the runtime as its last command
-    commanded = (bool(rows) or target_failed) and all(r[c] == 0 for r in rows[1 if target_failed else 0:]
-                                                       for c in cols)
-    confirmed = all(program.est.brake)
-    feedback_lost = program.fault is not None and program.fault.code == FaultCode.ADS_LOST
-    return commanded and (confirmed or feedback_lost), confirmed
-
-
-def energy_table(summary: dict) -> str:
-    e = summary["energy_J"]
-    lines = [f"{'':8s}{'consumed J':>12s}{'net J':>10s}{'brake J':>10s}"]
-    for m in MOTORS:
-        lines.append(f"{m:8s}{e['motors'][m]['total']:12.2f}{e['motors'][m]['net']:10.2f}{e['brakes'][m]:10.2f}")
-    lines.append(f"{'total':8s}{e['motors_total']:12.2f}{'':10s}{e['brakes_total']:10.2f}   all: {e['total']:.2f} J")
-    return "\n".join(lines)
 
 
 def run_command(cfg: CellConfig, args) -> int:

@@ -277,7 +277,7 @@ class LineCell(Scanned):
         self._dirty = True
         self.injector = Injector(self.target, list(self.injections)) if self.injections else None
         if self.runtime is not None:
-            self.meter = EnergyMeter(plan.cfg)  # this cycle's energy only
+            self.meter = EnergyMeter(plan.cfg, paced=not self.target.simulated_time)  # this cycle's only
             self.runtime.meter = self.meter
         self._complete(img)
         return SAFE_OUTPUT

@@ -1,5 +1,15 @@
-"""Energy meter: per motor ∫P dt (consumed = positive part, and net), split by monitor phases;
-brake coil energy from the coil commands and the coil power. Measured signals only."""
+"""Energy meter: what the cell's own measurements say each motor and brake consumed, per phase.
+
+Two measures, both from the input image only (never the plant's truth):
+- terminal: ∫ V·I_a of each motor (`M.voltage` × `M.current`), the paper's P_el (§2 "Energy
+  measures") and the headline; consumed = the positive part, split by the monitor phase it was drawn
+  in; the net value (regeneration counted) beside it;
+- supply: ∫ the drive's DC input power as it reports it (`M.power`), positive part: what a meter on
+  the cabinet sees, the drive's own losses and standing consumption included (on the FMU target
+  modelled; a VESC's telemetry estimates its input from the motor side and cannot see them).
+Brake coils: coil power × energised time. On a paced target the integration step is the scan's
+measured time step (a late scan integrates the time it was late for); in co-simulation, the period.
+"""
 
 from __future__ import annotations
 
@@ -10,35 +20,48 @@ from plc.core.images import MOTORS, InputImage, OutputImage
 
 
 class EnergyMeter:
-    def __init__(self, cfg: CellConfig):
+    def __init__(self, cfg: CellConfig, paced: bool = False):
         self.period_s = cfg.scan.period_s
+        self.paced = paced
+        self._t_last: float | None = None
         self.coil_W = tuple(getattr(cfg.motors, m).brake_coil_power_W for m in MOTORS)
-        self.consumed = [0.0, 0.0, 0.0]
-        self.net = [0.0, 0.0, 0.0]
+        self.consumed = [0.0, 0.0, 0.0]  # terminal, positive part
+        self.net = [0.0, 0.0, 0.0]  # terminal, regeneration counted
+        self.supply = [0.0, 0.0, 0.0]  # drive DC input, positive part
         self.brakes = [0.0, 0.0, 0.0]
         self.coil_on_s = [0.0, 0.0, 0.0]
-        self.phase_start = 0  # last monitor that fired
-        self.phases: list[dict[int, float]] = [{}, {}, {}]  # by starting monitor id
+        self.phases: list[dict[int, float]] = [{}, {}, {}]  # terminal, by starting monitor id
+        self.supply_phases: list[dict[int, float]] = [{}, {}, {}]
 
     def record(self, img: InputImage, out: OutputImage, last_monitor: int) -> None:
         dt = self.period_s
+        if self.paced:
+            if self._t_last is not None:
+                dt = img.t_s - self._t_last
+            self._t_last = img.t_s
         ph = last_monitor
         for k, (fb, cmd) in enumerate(((img.top, out.top), (img.left, out.left), (img.right, out.right))):
-            p = fb.power_W * dt
+            p = fb.voltage_V * fb.current_A * dt
             self.net[k] += p
             if p > 0.0:
                 self.consumed[k] += p
                 d = self.phases[k]
                 d[ph] = d.get(ph, 0.0) + p
+            ps = fb.power_W * dt
+            if ps > 0.0:
+                self.supply[k] += ps
+                d = self.supply_phases[k]
+                d[ph] = d.get(ph, 0.0) + ps
             if cmd.brake_coil:
                 self.coil_on_s[k] += dt
                 self.brakes[k] += self.coil_W[k] * dt
 
-    def phase_table(self, monitor_order: Sequence[int]) -> list[dict[str, float]]:
-        """Per motor {"a-b": J}: the segment that starts at monitor a and ends at the next one."""
+    def phase_table(self, monitor_order: Sequence[int], supply: bool = False) -> list[dict[str, float]]:
+        """Per motor {"a-b": J}: the segment that starts at monitor a and ends at the next one (terminal
+        energy, or the supply figure)."""
         out = []
         for k in range(3):
-            d = self.phases[k]
+            d = (self.supply_phases if supply else self.phases)[k]
             row: dict[str, float] = {}
             for i, a in enumerate(monitor_order):
                 b = monitor_order[i + 1] if i + 1 < len(monitor_order) else None
@@ -52,6 +75,10 @@ class EnergyMeter:
     @property
     def motors_total(self) -> float:
         return sum(self.consumed)
+
+    @property
+    def supply_total(self) -> float:
+        return sum(self.supply)
 
     @property
     def brakes_total(self) -> float:

@@ -62,8 +62,11 @@ ptp:
   accel_fraction: 0.25        # fraction of each segment's time spent accelerating (and decelerating)
   hover_m: 0.010              # [m] the drop ends this far above the ground
   position_gain_1_s: 3.0     # [1/s] camera position tracking; 6 went unstable at 30 kg (one-frame latency, stiff cables)
-  far_side: tension           # the far side motor holds its tension current (the Cartesian controller); "tracked":
-                              # it is velocity-servoed along the inverse kinematics too (a joint-space program, what-if)
+  variant: paper              # paper: the swing's own lift, then every cable position-tracked along the inverse
+                              # kinematics ("an exact position needs to be followed", §5), all brakes released;
+                              # cartesian: the Cartesian controller throughout, the far side on its tension current;
+                              # tracked: every cable position-tracked from the start (a joint-space program)
+  total_time_s: null          # [s] null: the whole task takes as long as the swing's on the same config
 
 limits:                       # fault monitors (issue: faults and safety)
   camera_stale_s: 0.050       # [s] no new camera frame for this long

@@ -185,11 +185,23 @@ def scan_config_for(cfg: CellConfig, target_kind: str, quiet: bool = True) -> Ce
 
 
 def reference_swing_time(cfg: CellConfig) -> float:
-    """The swing method's task time on this config: PTP is scaled to take as long."""
+    """The PTP's whole task time: ptp.total_time_s when set, else the swing method's task time on this
+    config (the paper's equal-time comparison)."""
+    if cfg.ptp.total_time_s is not None:
+        return cfg.ptp.total_time_s
     ref = run_cycle(cfg, "swing", "fmu")
     if ref.summary["task_time_s"] is None or not ref.summary["completed"]:
         raise RuntimeError("the swing reference run did not complete; cannot scale the PTP baseline")
     return ref.summary["task_time_s"]
+
+
+PTP_BASELINES = {
+    "ptp_paper": ("paper", "the swing's own lift, then every cable position-tracked along the inverse kinematics, "
+                           "all brakes released (the paper's PTP as §5 describes it; the default)"),
+    "ptp_cartesian": ("cartesian", "the Cartesian controller throughout: top and near side tracked, the far side on "
+                                   "its tension current, all brakes released"),
+    "ptp_tracked": ("tracked", "every cable position-tracked from the start, the lift too (a joint-space program)"),
+}
 
 
 def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
@@ -200,7 +212,16 @@ def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
 
     out.mkdir(parents=True, exist_ok=True)
     swing = run_cycle(cfg, "swing", "fmu", out / "swing", progress=progress)
-    ptp = run_cycle(cfg, "ptp", "fmu", out / "ptp", progress=progress, ptp_total_s=swing.summary["task_time_s"])
+    t_ptp = cfg.ptp.total_time_s or swing.summary["task_time_s"]
+    ptp = run_cycle(cfg, "ptp", "fmu", out / "ptp", progress=progress, ptp_total_s=t_ptp)
+    baselines: dict[str, dict] = {}
+    for name, (variant, description) in PTP_BASELINES.items():
+        if variant == cfg.ptp.variant:
+            summary = ptp.summary
+        else:
+            c = load_config_from_tree(cfg, {"ptp": {"variant": variant}})
+            summary = run_cycle(c, "ptp", "fmu", out / name, progress=progress, ptp_total_s=t_ptp).summary
+        baselines[name] = {"variant": variant, "description": description, "summary": summary}
     sweep = []
     for mass in sweep_masses:
         c = load_config_from_tree(cfg, {"payload": {"mass": mass}})
@@ -215,7 +236,7 @@ def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
                       "ptp_placement_error_mm": p.summary["placement_error_mm"] if p else None})
         if progress:
             print(f"  sweep {mass:g} kg: swing {es:.1f} J, PTP {ep} J, saving {saving} %", file=sys.stderr)
-    return write_comparison(out, cfg, swing.summary, ptp.summary, sweep)
+    return write_comparison(out, cfg, swing.summary, ptp.summary, baselines, sweep)
 
 
 def compare_command(cfg: CellConfig, args) -> int:

@@ -192,9 +192,11 @@ class Ptp(_Frozen):
     accel_fraction: Annotated[float, Field(gt=0, le=0.5)]
     hover_m: NonNeg
     position_gain_1_s: NonNeg
-    # "tension": the far side motor keeps its tension current (the Cartesian controller, DESIGN §2);
-    # "tracked": it is servoed along the inverse kinematics too, as a joint-space robot program would
-    far_side: Literal["tension", "tracked"] = "tension"
+    # paper: the swing's own lift, then every cable position-tracked along the inverse kinematics;
+    # cartesian: the Cartesian controller throughout, the far side on its tension current;
+    # tracked: every cable position-tracked from the start (a joint-space program)
+    variant: Literal["paper", "cartesian", "tracked"] = "paper"
+    total_time_s: Annotated[float, Field(gt=0, le=600)] | None = None  # None: scaled to the swing's reference run
 
 
 class Limits(_Frozen):

@@ -1,11 +1,17 @@
-"""The PTP baseline (paper §5): point-to-point moves with trapezoidal profiles, position-tracked by
-the same Cartesian controller, every brake coil energised the whole run, no contact monitors.
+"""The PTP baseline (paper §5): point-to-point moves with trapezoidal profiles, every brake coil
+energised the whole run, no contact monitors.
 
 Segments: vertical lift (1→2), horizontal transport (2→3), vertical drop to just above the ground
 (3→5; the paper merges 3→4 and 4→5), horizontal move to the final x (5→6), vertical set-down (6→7).
 Lift and drop run at the swing method's speed; the other three are scaled so the whole task takes
-as long as the swing method's, without exceeding the motors' speed limits. As in a classic robot
-program every drive stays enabled throughout: the non-driven side holds its tension current.
+as long as the swing method's (or `ptp.total_time_s`), without exceeding the motors' speed limits.
+
+How the drives follow the path is `ptp.variant`:
+- `paper` (default): the swing's own lift ("the lift and drop state are executed at the same speed,
+  since these are similar and interchangeable parts in both trajectories"), then every cable
+  position-tracked along the inverse kinematics ("an exact position needs to be followed");
+- `cartesian`: the Cartesian controller throughout, the far side holding its tension current;
+- `tracked`: every cable position-tracked from the start, the lift too (a joint-space program).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from plc.control.commands import brake_then_off, velocity
 from plc.control.kinematics import TOP
 from plc.control.profiles import Trapezoid, trapezoid_for_duration
 from plc.core.images import InputImage, OutputImage
+from plc.methods.lift import Lift
 from plc.program.estimator import Estimator
 from plc.program.frame import Program
 from plc.program.fsm import TaskEvent
@@ -45,7 +52,10 @@ class PtpProgram(Program):
              (S.SHIFT, TaskEvent.CONTACT): S.PLACE, (S.PLACE, TaskEvent.PLACED): S.DONE}
 
     def __init__(self, cfg: CellConfig, total_time_s: float | None = None):
+        """`total_time_s`: the whole task's time (the swing's on this config); default ptp.total_time_s;
+        None there too: the scaled segments cruise at the lift speed."""
         c, p = cfg.controller, cfg.ptp
+        total_time_s = total_time_s if total_time_s is not None else p.total_time_s
         self.c, self.p = c, p
         half_h = cfg.box.height_m / 2
         x0, y0 = cfg.payload.x0, cfg.payload.y0
@@ -71,7 +81,9 @@ class PtpProgram(Program):
             for s in scaled:  # same accel fraction, time shared in proportion to length
                 share = remaining * lengths[s] / total_len
                 self.profiles[s] = trapezoid_for_duration(lengths[s], share, p.accel_fraction)
-        self.far_tracked = p.far_side == "tracked"  # resolved once, not per scan
+        self.variant = p.variant
+        self.far_tracked = p.variant in ("paper", "tracked")  # every cable servoed after the lift; resolved once
+        self.lift = Lift(self) if p.variant == "paper" else None  # the swing's own lift
         self.segment: Segment | None = None
         super().__init__(cfg)
         self._check_speed_limits(cfg)
@@ -98,6 +110,8 @@ class PtpProgram(Program):
                               below=tol, when=lambda e: self.segment is not None and self.segment.done(e.t))
             specs[state] = StateSpec(control=self._track, monitors=(arrived,), enter=self._entry(state),
                                      taut=self._taut)
+        if self.lift is not None:
+            specs[S.LIFT] = self.lift.spec()
         specs[S.DONE] = StateSpec(control=self._done)
         return specs
 

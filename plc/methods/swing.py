@@ -8,11 +8,12 @@ decisions it takes (coordination) and what it commands (a simple continuous cont
 from __future__ import annotations
 
 from plc.config.schema import CellConfig
-from plc.control.cartesian import Segment, cartesian
+from plc.control.cartesian import cartesian
 from plc.control.commands import FREE, HELD, brake_then_off, current, release_then, velocity
 from plc.control.kinematics import LEFT, RIGHT, TOP
 from plc.control.profiles import Trapezoid
 from plc.core.images import InputImage, MotorCommand, OutputImage
+from plc.methods.lift import Lift
 from plc.program.brakes import DwellLatch, hysteresis
 from plc.program.estimator import Estimator
 from plc.program.frame import Program
@@ -70,7 +71,6 @@ class SwingProgram(Program):
         self.lift_height = cfg.task.lift_height
         self.x_drop = cfg.task.target_x + c.drop_offset_m
         self.profile = Trapezoid(0.0, 1.0, 1.0)  # set on entry by each profiled state
-        self.segment: Segment | None = None
         self.profile_t0 = 0.0
         self.clear_y = 0.0
         self.contact_x_ref = 0.0
@@ -78,6 +78,7 @@ class SwingProgram(Program):
         self.right_brake = DwellLatch(c.brake_min_dwell_s, engaged=True)
         self.left_brake = DwellLatch(c.brake_min_dwell_s)
         self.apex = ApexDetector(cfg)
+        self.lift = Lift(self)
         super().__init__(cfg)
 
     # -- shared by several states --------------------------------------------------------------------
@@ -120,12 +121,7 @@ class SwingProgram(Program):
         on_ground = half_h + c.ground_margin_m + m.ground_camera_margin_m  # camera: box bottom within the margin
         settled = half_h + c.ground_margin_m
         return {
-            S.LIFT: StateSpec(
-                monitors=(Monitor(TaskEvent.LIFTED, "lift height reached", lambda e: e.y,
-                                  above=self.lift_height - m.lift_height_tolerance_m,
-                                  when=lambda e: self.segment is not None and self.segment.done(e.t)),),
-                enter=self._enter_lift, control=self._lift,
-                taut=lambda: (TOP, self.geo.side_in_half_plane(self.est.x)) if self.airborne() else ()),
+            S.LIFT: self.lift.spec(),
             S.SWING: StateSpec(
                 monitors=(Monitor(TaskEvent.APEX, "swing apex", lambda e: e.x,
                                   when=lambda e: self.apex(e, self.fsm.time_in_state(e.t)), reset=self.apex.reset),),
@@ -160,20 +156,6 @@ class SwingProgram(Program):
                 taut=lambda: (TOP,) if self.airborne() else ()),
             S.DONE: StateSpec(control=self._done),
         }
-
-    # LIFT: feed-forward Cartesian velocity straight up (the paper: gain 0, no position tracking)
-    def _enter_lift(self, img: InputImage) -> float:
-        e, c = self.est, self.c
-        self.segment = Segment.between((e.x, e.y), (e.x, self.lift_height), img.t_s, c.lift_speed_m_s, c.accel_m_s2)
-        return self.segment.duration_s
-
-    def _lift(self, img: InputImage) -> OutputImage:
-        e, c, t = self.est, self.c, img.t_s
-        assert self.segment is not None
-        vx, vy = self.segment.velocity(t, e.x, e.y, c.lift_feedback_gain_1_s)
-        if self.segment.done(t) and e.y < self.lift_height:
-            vy = c.creep_speed_m_s  # cable stretch left it short: creep on until monitor (2) sees h_d
-        return cartesian(self.geo, *self.kinematic_xy(), vx, vy, c.tension_current_A)
 
     # SWING: top brake on, near side free, the far side reels in with a small current
     def _swing(self, img: InputImage) -> OutputImage:

@@ -182,11 +182,30 @@ def write_run_report(out_dir: Path, summary: dict, trace: TraceWriter) -> None:
     (out_dir / "report.md").write_text("\n".join(lines))
 
 
-def write_comparison(out: Path, cfg, swing: dict, ptp: dict, sweep: list[dict] | None = None) -> dict:
+def _saving(ours_J: float, baseline_J: float) -> float:
+    return round(100.0 * (baseline_J - ours_J) / baseline_J, 2) if baseline_J else 0.0
+
+
+def write_comparison(out: Path, cfg, swing: dict, ptp: dict, baselines: dict[str, dict],
+                     sweep: list[dict] | None = None) -> dict:
+    """comparison.json and report.md: the swing against the default PTP, and every PTP baseline beside it
+    (`baselines`: name → {variant, description, summary}), under the headline and the supply measure."""
     total_s, total_p = swing["energy_J"]["total"], ptp["energy_J"]["total"]
-    saving = 100.0 * (total_p - total_s) / total_p if total_p else 0.0
-    comparison = {"swing": swing, "ptp": ptp, "savings_percent": round(saving, 2),
+    supply_s = swing["energy_J"]["supply_total"]
+    table = {name: {"description": b["description"], "variant": b["variant"],
+                    "total_J": b["summary"]["energy_J"]["total"], "brakes_J": b["summary"]["energy_J"]["brakes_total"],
+                    "motors_J": b["summary"]["energy_J"]["motors_total"],
+                    "supply_total_J": b["summary"]["energy_J"]["supply_total"],
+                    "savings_percent": _saving(total_s, b["summary"]["energy_J"]["total"]),
+                    "supply_savings_percent": _saving(supply_s, b["summary"]["energy_J"]["supply_total"]),
+                    "task_time_s": b["summary"]["task_time_s"], "completed": b["summary"]["completed"],
+                    "placement_error_mm": b["summary"]["placement_error_mm"]}
+             for name, b in baselines.items()}
+    comparison = {"swing": swing, "ptp": ptp, "savings_percent": _saving(total_s, total_p),
+                  "supply_savings_percent": _saving(supply_s, ptp["energy_J"]["supply_total"]),
+                  "baselines": table,
                   "swing_total_J": total_s, "ptp_total_J": total_p,
+                  "swing_supply_total_J": supply_s, "ptp_supply_total_J": ptp["energy_J"]["supply_total"],
                   "paper": {"swing_total_J": PAPER_TOTAL["swing"], "ptp_total_J": PAPER_TOTAL["ptp"],
                             "savings_percent": round(100 * (1 - PAPER_TOTAL["swing"] / PAPER_TOTAL["ptp"]), 2)},
                   "mass_sweep": sweep or []}
@@ -245,21 +264,20 @@ def _differences_markdown(sw: dict, pt: dict) -> list[str]:
               "the time its axis is enabled; in our geometry the swing and the slide (top braked) are short "
               "pendulum half-periods, so our swing releases the top for a larger share of the run than the "
               "paper's did.",
-              _side_motor_note(pt.get("config", {}).get("ptp.far_side", "tension")), ""]
+              _side_motor_note(pt.get("config", {}).get("ptp.variant", "paper")), ""]
     return lines
 
 
-def _side_motor_note(far_side: str) -> str:
-    if far_side == "tracked":
-        return ("- Side motors: this PTP run servoed the far cable along the inverse kinematics too "
-                "(`ptp.far_side: tracked`, a joint-space program), so both side motors work in every phase, "
-                "as in the paper's PTP; the default Cartesian PTP (`tension`) holds the far side at its "
-                "tension current instead.")
+def _side_motor_note(variant: str) -> str:
+    if variant in ("paper", "tracked"):
+        return ("- Side motors: this PTP servoes the far cable along the inverse kinematics too after the lift "
+                f"(`ptp.variant: {variant}`), so both side motors work in every phase, as in the paper's PTP; "
+                "the Cartesian PTP (`ptp_cartesian`) holds the far side at its tension current instead.")
     return ("- Side motors: the paper's PTP side motors draw power in every phase, also where the Cartesian "
             "controller leaves the far side unpowered or at its tension current (e.g. left 6→7); the paper "
             "reports its side motors chattering under position tracking at low speed (§5). Our plant's drives "
             "run smoothly at low speed, so that energy is not in our PTP figures; a PTP that servoes the far "
-            "cable too spends much of it (`--set ptp.far_side=tracked`).")
+            "cable too spends much of it (`ptp.variant: paper`, the default).")
 
 
 def _comparison_markdown(c: dict) -> str:
@@ -272,7 +290,32 @@ def _comparison_markdown(c: dict) -> str:
              f"(PTP scaled to the swing's time; lift and drop at the same speed).", "",
              f"**Total: swing {c['swing_total_J']:.2f} J vs PTP {c['ptp_total_J']:.2f} J — saving "
              f"{c['savings_percent']:.1f} %** (paper: 723.74 J vs 1054.08 J, "
-             f"{c['paper']['savings_percent']:.1f} %).", "",
+             f"{c['paper']['savings_percent']:.1f} %). Supply measure (the drives' DC input + coils): swing "
+             f"{c['swing_supply_total_J']:.2f} J vs PTP {c['ptp_supply_total_J']:.2f} J — saving "
+             f"{c['supply_savings_percent']:.1f} %.", "",
+             "## Every PTP baseline", "",
+             "| | swing | " + " | ".join(f"`{n}`" for n in c["baselines"]) + " | paper swing | paper PTP |",
+             "|---|---|" + "---|" * len(c["baselines"]) + "---|---|",
+             "| motors (terminal) J | " + f"{sw['energy_J']['motors_total']:.2f} | "
+             + " | ".join(f"{b['motors_J']:.2f}" for b in c["baselines"].values())
+             + f" | {PAPER_TABLE1['swing']['cumulative'][-1]:.2f} | {PAPER_TABLE1['ptp']['cumulative'][-1]:.2f} |",
+             "| brakes J | " + f"{sw['energy_J']['brakes_total']:.2f} | "
+             + " | ".join(f"{b['brakes_J']:.2f}" for b in c["baselines"].values())
+             + f" | {PAPER_TABLE2['swing']['total']:.2f} | {PAPER_TABLE2['ptp']['total']:.2f} |",
+             "| **total J** | " + f"**{c['swing_total_J']:.2f}** | "
+             + " | ".join(f"**{b['total_J']:.2f}**" for b in c["baselines"].values())
+             + f" | **{PAPER_TOTAL['swing']:.2f}** | **{PAPER_TOTAL['ptp']:.2f}** |",
+             "| saving of the swing % | | " + " | ".join(f"{b['savings_percent']:.1f}" for b in c["baselines"].values())
+             + f" | | {c['paper']['savings_percent']:.1f} |",
+             "| supply total J | " + f"{c['swing_supply_total_J']:.2f} | "
+             + " | ".join(f"{b['supply_total_J']:.2f}" for b in c["baselines"].values()) + " | — | — |",
+             "| saving, supply measure % | | "
+             + " | ".join(f"{b['supply_savings_percent']:.1f}" for b in c["baselines"].values()) + " | | |",
+             "| task time s | " + f"{sw['task_time_s']} | "
+             + " | ".join(f"{b['task_time_s']}" for b in c["baselines"].values()) + " | ≈ 13 | ≈ 13 |",
+             "| placement error mm | " + f"{sw['placement_error_mm']:.2f} | "
+             + " | ".join(f"{b['placement_error_mm']:.2f}" for b in c["baselines"].values()) + " | | |", "",
+             *[f"- `{n}`: {b['description']}." for n, b in c["baselines"].items()], "",
              "## Table 1 — consumed motor energy per subtask [J] (ours, paper in brackets)", "", head,
              "|---|---|---|---|---|---|---|---|"]
 

@@ -111,7 +111,7 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
         "io": target.io_counters(),
         "config": {"payload.mass": cfg.payload.mass, "payload.x0": cfg.payload.x0, "payload.y0": cfg.payload.y0,
                    "task.target_x": cfg.task.target_x, "task.lift_height": cfg.task.lift_height,
-                   **({"ptp.far_side": cfg.ptp.far_side} if controller == "ptp" else {})},
+                   **({"ptp.variant": cfg.ptp.variant} if controller == "ptp" else {})},
     }
     return summary
 

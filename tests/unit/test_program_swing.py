@@ -90,8 +90,8 @@ def test_lift_creeps_on_until_the_camera_sees_the_lift_height(cfg: CellConfig) -
     prog, cell = SwingProgram(cfg), SyntheticCell(cfg)
     cell.brakes = [False, False, False]
     drive(prog, cell, 1.0, until=lambda p: p.state == S.LIFT)
-    assert prog.segment is not None
-    out = drive(prog, cell, prog.segment.duration_s + 0.5)
+    assert prog.lift.segment is not None
+    out = drive(prog, cell, prog.lift.segment.duration_s + 0.5)
     assert prog.state == S.LIFT
     creep = prog.geo.reel_speed(TOP, cell.x, cell.y, 0.0, cfg.controller.creep_speed_m_s)
     assert out.top.speed_set_rad_s == pytest.approx(creep, rel=0.05)

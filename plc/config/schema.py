@@ -8,6 +8,7 @@ Every error names its dotted key.
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -428,14 +429,15 @@ def raw_defaults(config_dir: Path = CONFIG_DIR) -> dict:
 
 
 def load_config(
-    overlay: str | Path | None = None,
+    overlay: str | Path | Sequence[str | Path] | None = None,
     overrides: list[str] | tuple[str, ...] = (),
     config_dir: Path = CONFIG_DIR,
 ) -> CellConfig:
-    """Defaults ← overlay file ← `key=value` overrides, validated once."""
+    """Defaults ← overlay file(s), in order ← `key=value` overrides, validated once."""
     tree = raw_defaults(config_dir)
-    if overlay is not None:
-        tree = _merge(tree, _read_yaml(Path(overlay)))
+    overlays = [] if overlay is None else [overlay] if isinstance(overlay, str | Path) else list(overlay)
+    for path in overlays:
+        tree = _merge(tree, _read_yaml(Path(path)))
     for text in overrides:
         parts, value = parse_override(text)
         _apply_override(tree, parts, value)

@@ -87,15 +87,21 @@ def test_the_impact_filter_restarts_when_the_top_brake_releases(cfg: CellConfig)
     assert est.top_current_dev > 0.09
 
 
-def test_a_ptp_segment_ends_when_its_profile_has_run_and_the_camera_agrees(cfg: CellConfig) -> None:
-    """PTP lift: (2) needs the profile done and the camera within arrive_tolerance_m of the end point;
-    throughout, every drive is powered (no brake, no free cable)."""
+def _ptp_in(cfg: CellConfig, state: TaskState) -> tuple[PtpProgram, SyntheticCell]:
     prog, cell = PtpProgram(cfg), SyntheticCell(cfg)
     cell.brakes = [False, False, False]
-    period = cfg.scan.period_s
-    while prog.state != TaskState.LIFT:
+    while prog.state != state:
         prog.scan(cell.image())
-        cell.step(period)
+        cell.step(cfg.scan.period_s)
+    return prog, cell
+
+
+def test_a_cartesian_ptp_segment_ends_when_its_profile_has_run_and_the_camera_agrees(cfg: CellConfig) -> None:
+    """PTP lift (cartesian variant): (2) needs the profile done and the camera within arrive_tolerance_m
+    of the end point; throughout, every drive is powered (no brake, no free cable)."""
+    cfg = load_config(overrides=["ptp.variant=cartesian"])
+    prog, cell = _ptp_in(cfg, TaskState.LIFT)
+    period = cfg.scan.period_s
     assert prog.segment is not None
     for _ in range(int(prog.segment.duration_s / period) + 10):
         out = prog.scan(cell.image())
@@ -105,3 +111,20 @@ def test_a_ptp_segment_ends_when_its_profile_has_run_and_the_camera_agrees(cfg: 
     cell.y = cfg.task.lift_height - cfg.monitors.arrive_tolerance_m / 2
     prog.scan(cell.image())
     assert prog.state == TaskState.TRANSPORT and prog.last_monitor == TaskEvent.LIFTED
+
+
+def test_the_paper_ptp_lifts_like_the_swing_then_tracks_every_cable(cfg: CellConfig) -> None:
+    """Default PTP (paper): the lift is the swing's (the far side free while its cable lengthens);
+    from the transport on, all three cables are velocity-servoed with every brake released."""
+    prog, cell = _ptp_in(cfg, TaskState.LIFT)
+    assert prog.lift is not None and prog.lift.segment is not None
+    out = prog.scan(cell.image())
+    assert out.top.mode == DriveMode.VELOCITY and out.left.mode == DriveMode.VELOCITY
+    cell.y = cfg.task.lift_height
+    period = cfg.scan.period_s
+    for _ in range(int(prog.lift.segment.duration_s / period) + 10):
+        prog.scan(cell.image())
+        cell.step(period)
+    assert prog.state == TaskState.TRANSPORT
+    out = prog.scan(cell.image())
+    assert all(m.mode == DriveMode.VELOCITY and m.brake_coil for m in out)

@@ -1,0 +1,30 @@
+"""The CLI verbs: one module each, registered in VERBS (a new verb is one module and one line here).
+
+A verb module defines `VERB`: its name, one-line help, description, the arguments it adds and the
+function that runs it. Modules import only argparse-level things at the top: a verb's real work is
+imported when it runs, so `cablecell --help` and each verb load only what they use.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import import_module
+
+
+@dataclass(frozen=True)
+class Verb:
+    name: str
+    help: str
+    description: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+    epilog: str = ""
+
+
+MODULES = ("build_fmu", "run", "compare", "serve", "export")
+
+
+def verbs() -> list[Verb]:
+    return [import_module(f"plc.app.verbs.{name}").VERB for name in MODULES]

@@ -1,0 +1,42 @@
+"""`cablecell build-fmu`: compile the plant FMU from its sources."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from plc.app.verbs import Verb
+
+
+def _args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, metavar="PATH", help="where to write CableRobotPlant.fmu (default build/)")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from fmu.build import BuildError, build_fmu
+    from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_OK
+    from plc.app.plant import fmu_parameters
+    from plc.config.schema import ConfigError, load_config
+
+    try:
+        cfg = load_config()
+    except ConfigError as exc:
+        print(f"cablecell: config error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    out = args.out
+    if out is not None and out.is_dir():
+        out = out / "CableRobotPlant.fmu"
+    try:
+        path = build_fmu(fmu_parameters(cfg), out)
+    except BuildError as exc:
+        print(f"cablecell: FMU build failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"built {path}")
+    return EXIT_OK
+
+
+VERB = Verb("build-fmu", "compile the plant FMU from fmu/ sources",
+            "Compiles the plant (a source-code FMI 2.0 Co-Simulation FMU) with fmpy's CMake build. The other "
+            "verbs build it on demand when it is missing or older than its sources.", _args, _run,
+            "example: cablecell build-fmu --out build/CableRobotPlant.fmu")

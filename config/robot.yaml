@@ -2,8 +2,10 @@
 # parameter defaults (fmu/variables.py maps every key below to an FMU parameter).
 # Frame: x to the right, y up, origin on the ground under the top pulley. SI units throughout.
 # Sources: [paper] the seed paper, [DESIGN] shared/DESIGN.md §5, [datasheet] vendor data for the
-# named part, [assumption] our choice with the reason given, [calibration] tuned against the
-# paper's tables (the table is named).
+# named part, [assumption] our choice with the reason given, [estimate] worked out from the
+# physics of the named part where no datasheet figure is at hand, [fitted] fitted by
+# scripts/calibrate_plant.py to the paper's per-phase figures that a terminal-power model can
+# represent (the figures are named; docs/energy_model.md has the fit and its residuals).
 
 geometry:
   pulley_top_m: [0.0, 1.50]      # [DESIGN] hoist exit point above the previously placed box
@@ -34,9 +36,14 @@ contact:                         # penalty contact of the box with ground and ne
   slip_speed_m_s: 0.002          # [assumption] regularisation of Coulomb friction (creep below this)
 
 motors:
+  # Electrical convention (fmu/src/model.c): `current` is the torque-forming current, rms-phase
+  # convention (torque = kT·I); `voltage` the equivalent terminal voltage 1.5·R_pp·I + kT·ω, so
+  # voltage × current is the motor's terminal power with the copper loss 1.5·R_pp·I². The drive's
+  # own losses (drive_idle_W, drive_loss_V, drive_loss_ohm) are NOT terminal power: they appear only
+  # in the supply figure (truth.energy_supply_M, bus_voltage × bus_current).
   top:                           # Beckhoff AM8032 on AX5203, gear 70, drum 42 mm [paper]
     torque_constant_Nm_A: 0.80   # [DESIGN] kT = kE [V·s/rad]
-    resistance_ohm: 4.4          # [datasheet] AM8032 class phase-phase resistance
+    resistance_ohm: 4.4          # [datasheet as recalled, to verify] AM8032-wEyz winding R_pp at 20 °C
     inertia_kgm2: 1.13e-4        # [datasheet] rotor + brake, drum reflected through 70:1 is negligible
     gear_ratio: 70.0             # [paper]
     drum_radius_m: 0.042         # [paper]
@@ -45,7 +52,7 @@ motors:
     friction_load_ratio_static: 1.45  # [paper §5: "the weight of the payload cannot overcome the friction of the top motor"] at rest: > 1, so the load cannot start the gear
     friction_viscous_Nms: 1.0e-4 # [calibration, Table 1 top, both methods]
     current_max_A: 6.0           # [assumption] AX5203 channel continuous current
-    voltage_max_V: 300.0         # [assumption] usable phase voltage from the 560 V DC link after modulation limits
+    voltage_max_V: 650.0         # [derived] space-vector PWM on the 565 V DC link: line-line peak ≤ V_dc, i.e. kT·ω ≤ √(3/2)·565 ≈ 692 V, less ≈ 6 % modulation margin (6000 rpm needs 504 V)
     speed_max_rad_s: 628.0       # [datasheet] 6000 rpm
     speed_kp_A_s: 0.05           # [assumption] drive speed loop, ~350 rad/s bandwidth on the rotor inertia
     speed_ki_A: 2.0              # [assumption]
@@ -55,12 +62,13 @@ motors:
     brake_release_delay_s: 0.040 # [datasheet]
     brake_normally_on: true      # [paper]
     brake_coil_power_W: 11.0     # [paper]
-    bus_voltage_V: 560.0         # [datasheet] AX5203 DC link from 400 V mains
-    drive_idle_W: 25.0           # [calibration, Table 1 top, both methods: the paper's top energy grows with the time the axis is enabled (PTP/swing 1.47 = their released-time ratio)] stage losses of the enabled axis at 560 V (switching, gate drive, fan)
-    drive_loss_V: 2.0            # [calibration, Table 1] stage losses per A of motor current (switching, conduction)
+    bus_voltage_V: 565.0         # [physics] AX5203 DC link: 400 V mains rectified, 400·√2
+    drive_idle_W: 10.0           # [estimate, to verify against the AX5203 datasheet's power loss] standing consumption of the enabled axis: gate drive, switching of the ripple current, fan share (supply figure only)
+    drive_loss_V: 5.0            # [estimate from IGBT physics] W per A: threshold voltage ≈ 1 V over three phases (2.7 W/A) + switching energy ≈ 0.12 mJ/A at 565 V and 8 kHz (2.6 W/A) (supply figure only)
+    drive_loss_ohm: 0.2          # [estimate] IGBT slope resistance ≈ 0.1 Ω per device, two in the 1.5·R·I² convention (supply figure only)
   left:                          # 188 W BLDC on VESC, gear 8 × 30/16, shaft radius 8 mm [paper]
     torque_constant_Nm_A: 0.0153 # [DESIGN] 15,000 rpm unloaded at 24 V: kE = 24 / 1571
-    resistance_ohm: 0.25         # [assumption] winding + VESC FETs + wiring
+    resistance_ohm: 0.25         # [estimate, no datasheet] winding R_pp of a 24 V, ≈ 200 W, 15,000 rpm class BLDC (0.1-0.3 Ω)
     inertia_kgm2: 4.0e-6         # [DESIGN] acts like 14 kg on the cable through 15:1 and 8 mm
     gear_ratio: 15.0             # [paper] 8 × 30/16
     drum_radius_m: 0.008         # [paper]
@@ -80,8 +88,9 @@ motors:
     brake_normally_on: true      # [paper] treated as normally-on for the energy analysis
     brake_coil_power_W: 8.0      # [paper]
     bus_voltage_V: 24.0          # [assumption] VESC supply
-    drive_idle_W: 0.5            # [calibration, Table 1 swing left 1-2 71 J / right 6.3 J] VESC stage losses while enabled
-    drive_loss_V: 5.4            # [calibration, Table 1 swing left 1-2 71 J / right 6.3 J] VESC losses per A of motor current
+    drive_idle_W: 0.3            # [estimate] VESC 6 gate drive while switching: 6 MOSFETs × Qg ≈ 100 nC × 12 V × 30 kHz ≈ 0.2 W + gate driver (supply figure only; modelled: the VESC's telemetry cannot see it)
+    drive_loss_V: 0.1            # [estimate] switching at 24 V, 30 kHz, ≈ 100 ns transitions, W per A (supply figure only)
+    drive_loss_ohm: 0.004        # [datasheet as recalled, to verify] VESC 6 MOSFET R_ds(on) ≈ 1.5 mΩ, two in the 1.5·R·I² convention, + 0.5 mΩ shunt and copper (supply figure only)
   right:
     torque_constant_Nm_A: 0.0153
     resistance_ohm: 0.25
@@ -104,8 +113,9 @@ motors:
     brake_normally_on: true
     brake_coil_power_W: 8.0
     bus_voltage_V: 24.0
-    drive_idle_W: 0.5
-    drive_loss_V: 5.4
+    drive_idle_W: 0.3
+    drive_loss_V: 0.1
+    drive_loss_ohm: 0.004
 
 camera:                          # [paper] 150 Hz, ±1 mm
   rate_hz: 150.0

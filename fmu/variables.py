@@ -27,18 +27,21 @@ class Var:
 
 
 _MOTOR_PARAMS = (
-    ("torque_constant_Nm_A", "torque_constant", "N.m/A", "motor torque constant kT = kE"),
-    ("resistance_ohm", "resistance", "Ohm", "phase resistance incl. drive and wiring"),
+    ("torque_constant_Nm_A", "torque_constant", "N.m/A",
+     "motor torque constant kT (torque = kT*I, rms-phase current) = kE in the V*I = P convention"),
+    ("resistance_ohm", "resistance", "Ohm",
+     "winding resistance phase-to-phase R_pp (datasheet): copper loss 1.5*R_pp*I^2"),
     ("inertia_kgm2", "inertia", "kg.m2", "rotor inertia with what the shaft carries"),
     ("gear_ratio", "gear_ratio", "1", "gear reduction motor:drum"),
     ("drum_radius_m", "drum_radius", "m", "drum (shaft) radius the cable winds on"),
-    ("friction_coulomb_Nm", "friction_coulomb", "N.m", "Coulomb friction at the motor, unloaded"),
-    ("friction_load_ratio", "friction_load_ratio", "1", "load-dependent friction per N.m of cable torque, sliding"),
+    ("friction_coulomb_Nm", "friction_coulomb", "N.m", "gear Coulomb drag at the motor, unloaded"),
+    ("friction_load_ratio", "friction_load_ratio", "1",
+     "gear mesh friction per N.m of load torque at the motor, turning (efficiency 1/(1+mu))"),
     ("friction_load_ratio_static", "friction_load_static", "1",
-     "load-dependent friction per N.m of cable torque at rest (stiction, >= the sliding ratio)"),
+     "gear mesh friction per N.m of load torque at the motor, at rest (breakaway, mu_s/mu_k <= 2)"),
     ("friction_viscous_Nms", "friction_viscous", "N.m.s/rad", "viscous friction at the motor"),
-    ("current_max_A", "current_max", "A", "drive current limit"),
-    ("voltage_max_V", "voltage_max", "V", "drive voltage limit"),
+    ("current_max_A", "current_max", "A", "drive current limit (peak, rms-phase convention)"),
+    ("voltage_max_V", "voltage_max", "V", "drive voltage limit, equivalent (V*I = P) convention"),
     ("speed_max_rad_s", "speed_max", "rad/s", "drive speed setpoint limit"),
     ("speed_kp_A_s", "speed_kp", "A.s/rad", "drive speed loop proportional gain"),
     ("speed_ki_A", "speed_ki", "A/rad", "drive speed loop integral gain"),
@@ -48,8 +51,10 @@ _MOTOR_PARAMS = (
     ("brake_release_delay_s", "brake_release_delay", "s", "brake release delay"),
     ("brake_coil_power_W", "brake_coil_power", "W", "brake coil power while energised"),
     ("bus_voltage_V", "supply_voltage", "V", "drive DC bus (supply) voltage"),
-    ("drive_idle_W", "drive_idle", "W", "power the enabled drive's stage draws at zero current"),
-    ("drive_loss_V", "drive_loss_v", "V", "drive loss per ampere of motor current (W/A)"),
+    ("drive_idle_W", "drive_idle", "W",
+     "drive standing consumption while enabled (supply figure only, not terminal power)"),
+    ("drive_loss_V", "drive_loss_v", "V",
+     "drive threshold + switching loss per ampere of motor current, W/A (supply figure only)"),
 )
 
 
@@ -78,15 +83,20 @@ def _table() -> tuple[Var, ...]:
         v += [
             Var(f"{m}.angle", "Real", "output", f"s.mot[{k}].angle", "shaft angle, positive reels in", "rad"),
             Var(f"{m}.speed", "Real", "output", f"s.mot[{k}].speed", "shaft speed, positive reels in", "rad/s"),
-            Var(f"{m}.current", "Real", "output", f"s.mot[{k}].current", "motor current as the drive reports", "A"),
-            Var(f"{m}.voltage", "Real", "output", f"s.mot[{k}].voltage", "terminal voltage as the drive reports", "V"),
+            Var(f"{m}.current", "Real", "output", f"s.mot[{k}].current",
+                "torque-forming motor current as the drive reports it, rms-phase convention: torque = kT*I, "
+                "copper loss 1.5*R_pp*I^2", "A"),
+            Var(f"{m}.voltage", "Real", "output", f"s.mot[{k}].voltage",
+                "equivalent (quadrature) terminal voltage 1.5*R_pp*I + kT*speed, so that voltage*current is "
+                "the motor's electrical input (terminal) power incl. its copper loss", "V"),
             Var(f"{m}.brake_engaged", "Boolean", "output", f"s.mot[{k}].brake_engaged",
                 "brake holding (after its delays)"),
             Var(f"{m}.drive_fault", "Boolean", "output", f"s.mot[{k}].drive_fault",
                 "the drive reports a fault (tripped: no torque)"),
             Var(f"{m}.bus_voltage", "Real", "output", f"s.mot[{k}].bus_voltage", "drive DC input voltage", "V"),
             Var(f"{m}.bus_current", "Real", "output", f"s.mot[{k}].bus_current",
-                "drive DC input current: bus V*I = motor V*I + drive losses", "A"),
+                "drive DC input current: bus V*I = terminal V*I + the drive's own losses (modelled; a VESC's "
+                "telemetry estimates its input current from the motor side and cannot see them)", "A"),
         ]
     v += [
         Var("camera.x", "Real", "output", "s.cam_x", "tracked box x (sampled, quantised, delayed)", "m"),
@@ -101,10 +111,12 @@ def _table() -> tuple[Var, ...]:
         v += [
             Var(f"truth.tension_{m}", "Real", "output", f"s.mot[{k}].tension", "cable tension, 0 when slack", "N"),
             Var(f"truth.energy_{m}", "Real", "output", f"s.mot[{k}].energy",
-                "consumed electrical energy: positive part of bus V*I", "J"),
+                "consumed terminal energy: integral of the positive part of voltage*current (the paper's "
+                "P_el = V*I_a), exact at the internal step", "J"),
             Var(f"truth.energy_net_{m}", "Real", "output", f"s.mot[{k}].energy_net",
-                "net electrical energy: bus V*I, regeneration counted", "J"),
-            Var(f"truth.copper_{m}", "Real", "output", f"s.mot[{k}].copper", "copper loss energy R*I^2", "J"),
+                "net terminal energy: integral of voltage*current, regeneration counted", "J"),
+            Var(f"truth.copper_{m}", "Real", "output", f"s.mot[{k}].copper", "copper loss energy 1.5*R_pp*I^2",
+                "J"),
             Var(f"truth.cable_{m}", "Real", "output", f"s.mot[{k}].cable_len",
                 "unstretched free cable length", "m"),
         ]
@@ -159,6 +171,17 @@ def _table() -> tuple[Var, ...]:
         Var("plant.step", "Real", "parameter", "p.h", "internal fixed step", "s", "plant.step_s"),
         Var("plant.gravity", "Real", "parameter", "p.g", "gravity", "m/s2", "plant.gravity_m_s2"),
     ]
+    # added after the first release: appended so every earlier value reference stays the same
+    for k, m in enumerate(MOTORS):
+        v += [
+            Var(f"truth.energy_supply_{m}", "Real", "output", f"s.mot[{k}].energy_supply",
+                "consumed supply energy: the drive's DC input (terminal energy + the drive's standing, "
+                "switching and conduction losses while enabled), positive part; modelled (for a VESC its "
+                "own telemetry cannot see these losses)", "J"),
+            Var(f"{m}.drive_loss_ohm", "Real", "parameter", f"p.mot[{k}].drive_loss_ohm",
+                "drive conduction resistance (R_ds(on) / IGBT slope), loss 1.5*R*I^2 (supply figure only)",
+                "Ohm", f"motors.{m}.drive_loss_ohm"),
+        ]
     return tuple(v)
 
 

@@ -93,6 +93,7 @@ class Motor(_Frozen):
     bus_voltage_V: Pos
     drive_idle_W: NonNeg
     drive_loss_V: NonNeg
+    drive_loss_ohm: NonNeg = 0.0  # drive conduction loss 1.5·R·I², supply figure only (fmu/variables.py)
 
     @model_validator(mode="after")
     def _stiction_not_below_sliding(self) -> Motor:

@@ -135,6 +135,7 @@ DESIGN_VARIABLES = {
     **{f"truth.tension_{m}": ("output", "Real") for m in MOTORS},
     "truth.contact_ground": ("output", "Boolean"), "truth.contact_box": ("output", "Boolean"),
     **{f"truth.energy_{m}": ("output", "Real") for m in MOTORS},
+    **{f"truth.energy_supply_{m}": ("output", "Real") for m in MOTORS},
     **{f"payload.{q}": ("parameter", "Real") for q in ("mass", "x0", "y0")},
 }
 
@@ -316,7 +317,8 @@ def test_current_mode_tracks_and_limits_clip(fmu_path):
     assert np.allclose(i_left[tr.at(0.1):tr.at(0.5)], 5.0, atol=1e-9)
     assert np.allclose(i_left[tr.at(0.6):], i_max, atol=1e-9)  # clipped at current_max
     assert np.max(np.abs(i_left)) <= i_max + 1e-9
-    assert np.allclose(tr["left.voltage"][tr.at(0.6):], cfg.motors.left.resistance_ohm * i_max)
+    # stalled: the equivalent terminal voltage is the copper drop 1.5 * R_pp * I
+    assert np.allclose(tr["left.voltage"][tr.at(0.6):], 1.5 * cfg.motors.left.resistance_ohm * i_max)
     # the free right drum pays out under -2 A until the voltage limit takes over
     i_right, v_right = tr["right.current"], tr["right.voltage"]
     assert np.allclose(i_right[tr.at(0.005):tr.at(0.02)], -2.0, atol=1e-6)
@@ -335,12 +337,12 @@ def test_voltage_limit_clips_speed(fmu_path):
     v, w, i = tr["left.voltage"], tr["left.speed"], tr["left.current"]
     assert np.max(np.abs(v)) <= v_max + 1e-9
     assert np.allclose(v[tr.at(0.3):], -v_max, atol=1e-6)
-    # the terminal voltage is R*I + kE*w (w of the step's start: within 0.1 V while accelerating),
-    # and the speed saturates where it meets the limit
-    emf = mp.resistance_ohm * i + mp.torque_constant_Nm_A * w
+    # the equivalent terminal voltage is 1.5*R_pp*I + kT*w (w of the step's start: within 0.1 V while
+    # accelerating), and the speed saturates where it meets the limit
+    emf = 1.5 * mp.resistance_ohm * i + mp.torque_constant_Nm_A * w
     assert np.allclose(v, emf, atol=0.1)
     assert np.allclose(v[tr.at(0.3):], emf[tr.at(0.3):], atol=1e-9)
-    assert w[-1] == pytest.approx(-(v_max + mp.resistance_ohm * i[-1]) / mp.torque_constant_Nm_A, rel=1e-6)
+    assert w[-1] == pytest.approx(-(v_max + 1.5 * mp.resistance_ohm * i[-1]) / mp.torque_constant_Nm_A, rel=1e-6)
     assert -800.0 < w[-1] < -750.0
 
 
@@ -351,32 +353,81 @@ def _energy_command(t):
     return OutputImage(top, left, HOLD)
 
 
-def test_power_integrates_to_energy(fmu_path):
-    """Bus power (what the drive draws: motor V·I + its stage losses) sampled every 1 ms integrates to
-    truth.energy_M within 1 %; the stage losses follow the drive-loss parameters."""
+def _stage_losses(mp, current: np.ndarray, enabled: bool = True) -> np.ndarray:
+    """The drive's own losses (supply figure only): standing + per ampere + per ampere squared."""
+    return enabled * (mp.drive_idle_W + mp.drive_loss_V * np.abs(current) + 1.5 * mp.drive_loss_ohm * current**2)
+
+
+def test_bus_power_is_terminal_power_plus_the_drives_losses(fmu_path):
+    """The drive's DC input (bus V·I) is the motor's terminal power V·I plus the stage's losses while
+    enabled; sampled every 1 ms, its positive part integrates to truth.energy_supply_M within 1 %
+    and its terminal part to truth.energy_M; supply ≥ terminal; a disabled drive draws nothing."""
     tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0"], _energy_command, 2.5)
     for m in ("top", "left"):
         mp = getattr(tr.cfg.motors, m)
-        p_motor = tr[f"{m}.voltage"] * tr[f"{m}.current"]
+        p_terminal = tr[f"{m}.voltage"] * tr[f"{m}.current"]
         p_bus = tr[f"{m}.power"]  # FmuTarget reports bus_voltage × bus_current, as a drive does
-        losses = mp.drive_idle_W + mp.drive_loss_V * np.abs(tr[f"{m}.current"])
-        assert np.allclose(p_bus, p_motor + losses, rtol=1e-9, atol=1e-9)  # enabled all along
-        consumed = np.sum(np.clip(p_bus, 0.0, None)) * DT
-        assert tr[f"truth.energy_{m}"][-1] > 20.0
-        assert consumed == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=0.01)
-    assert np.sum(tr["top.power"]) * DT == pytest.approx(tr["truth.energy_net_top"][-1], rel=0.01)
-    assert tr["truth.energy_right"][-1] == 0.0  # disabled drive: no drive power
+        assert np.allclose(p_bus, p_terminal + _stage_losses(mp, tr[f"{m}.current"]), rtol=1e-9, atol=1e-9)
+        supply = np.sum(np.clip(p_bus, 0.0, None)) * DT
+        assert tr[f"truth.energy_supply_{m}"][-1] > 20.0
+        assert supply == pytest.approx(tr[f"truth.energy_supply_{m}"][-1], rel=0.01)
+        terminal = np.sum(np.clip(p_terminal, 0.0, None)) * DT
+        assert terminal == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=0.01)
+        # supply ≥ terminal at every instant the energies are read, and by the stage's losses overall
+        assert np.all(tr[f"truth.energy_supply_{m}"] >= tr[f"truth.energy_{m}"] - 1e-9)
+        assert tr[f"truth.energy_supply_{m}"][-1] - tr[f"truth.energy_{m}"][-1] > mp.drive_idle_W * 2.0
+    assert np.sum(tr["top.voltage"] * tr["top.current"]) * DT == pytest.approx(tr["truth.energy_net_top"][-1], rel=0.01)
+    assert tr["truth.energy_right"][-1] == 0.0 and tr["truth.energy_supply_right"][-1] == 0.0  # disabled
 
 
-def test_motor_power_integrates_to_energy_without_drive_losses(fmu_path):
-    """With the drive losses set to zero the motor's own V·I is the energy, and lowering regenerates."""
-    zero = [f"motors.{m}.{k}=0" for m in ("top", "left") for k in ("drive_idle_W", "drive_loss_V")]
+def _held_command(t):
+    """Every drive busy, setpoints held for seconds and changed in steps the drives follow without
+    reaching their current limit (a 1 ms sample of V and I then sees what the drive does between
+    samples): the top lifts at two speeds, the left pulls its cable with two currents, the right
+    spins its drum out (its cable goes slack) with two currents, up to its voltage limit."""
+    first = t < 2.0
+    top = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=120.0 if first else 60.0, brake_coil=True)
+    left = MotorCommand(DriveMode.CURRENT, current_set_A=2.0 if first else 1.0, brake_coil=True)
+    right = MotorCommand(DriveMode.CURRENT, current_set_A=-0.5 if first else -0.3, brake_coil=True)
+    return OutputImage(top, left, right)
+
+
+def test_terminal_energy_from_the_trace_is_the_plants_within_a_tenth_of_a_percent(fmu_path):
+    """∫ positive part of M.voltage × M.current over the 1 ms trace rows = truth.energy_M (the plant's
+    exact integral at its 0.1 ms step) within 0.1 %; the supply figure is above it.
+
+    Setpoints are held here. A setpoint that changes every scan (a profile, camera feedback) kicks
+    the drive's speed loop at every scan, and the 1 ms sample misses that intra-scan current
+    transient: ≈ 0.05 % on the swing method's run, ≈ 0.3 % on the PTP baseline's top
+    (docs/energy_model.md)."""
+    tr = simulate(fmu_path, ["payload.y0=0.4", "payload.x0=-0.1"], _held_command, 4.0)
+    for m in MOTORS:
+        p = tr[f"{m}.voltage"] * tr[f"{m}.current"]
+        terminal = np.sum(np.clip(p, 0.0, None)) * DT
+        assert tr[f"truth.energy_{m}"][-1] > 2.0, m  # the comparison is not of near-zeros
+        assert terminal == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=1e-3), m
+        assert np.sum(p) * DT == pytest.approx(tr[f"truth.energy_net_{m}"][-1], rel=1e-3, abs=0.01), m
+        assert tr[f"truth.energy_supply_{m}"][-1] > tr[f"truth.energy_{m}"][-1], m
+        assert tr[f"truth.copper_{m}"][-1] < tr[f"truth.energy_{m}"][-1]
+    # the copper loss is part of the terminal energy: 1.5 * R_pp * I^2 (its rate where the current is
+    # steady: the right's falls off as it meets its voltage limit)
+    for m in ("top", "left"):
+        mp = getattr(tr.cfg.motors, m)
+        steady = slice(tr.at(1.0), tr.at(1.9))
+        rate = np.diff(tr[f"truth.copper_{m}"][steady]) / DT
+        assert np.allclose(rate, 1.5 * mp.resistance_ohm * tr[f"{m}.current"][steady][1:] ** 2, rtol=0.02), m
+
+
+def test_supply_equals_terminal_without_drive_losses(fmu_path):
+    """With the drive losses set to zero the bus power is the motor's own V·I, and lowering regenerates."""
+    zero = [f"motors.{m}.{k}=0" for m in ("top", "left") for k in ("drive_idle_W", "drive_loss_V", "drive_loss_ohm")]
     tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0", *zero], _energy_command, 2.5)
     for m in ("top", "left"):
         p = tr[f"{m}.voltage"] * tr[f"{m}.current"]
         assert np.allclose(p, tr[f"{m}.power"], rtol=1e-9, atol=1e-9)
         consumed = np.sum(np.clip(p, 0.0, None)) * DT
         assert consumed == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=0.01)
+        assert tr[f"truth.energy_supply_{m}"][-1] == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=1e-12)
     assert np.min(tr["top.power"]) < 0.0 < np.max(tr["top.power"])  # lowering regenerates at times
 
 

@@ -55,7 +55,17 @@ const char *model_check_inputs(const Model *m) {
     return 0;
 }
 
-/* The drive: current command from the mode, voltage limit, closed current loop, power. */
+/* The drive: current command from the mode, voltage limit, closed current loop, power.
+ *
+ * Electrical convention (three-phase PMSM/BLDC under field-oriented control, i_d = 0): `current`
+ * is the torque-forming current in the rms-phase convention, so torque = kT * I and the winding's
+ * copper loss is 3 * (R_pp / 2) * I^2 = 1.5 * R_pp * I^2 with the datasheet's phase-to-phase
+ * resistance R_pp. `voltage` is the equivalent (quadrature) terminal voltage
+ *     V = 1.5 * R_pp * I + kT * w,
+ * chosen so that V * I = 1.5 R_pp I^2 + kT w I is exactly the motor's electrical input (terminal)
+ * power: the paper's P_el = V * I_a. Its limit voltage_max is in the same convention (kT * w_max
+ * at zero current). The drive's own losses are not terminal power: they appear only in the
+ * supply figure, what the drive draws from its DC input. */
 static void drive_step(const MotorParams *mp, const MotorInputs *in, MotorState *ms, double h) {
     ms->drive_fault = in->fault_drive;
     int mode = in->fault_drive ? 0 : in->mode;
@@ -70,29 +80,36 @@ static void drive_step(const MotorParams *mp, const MotorInputs *in, MotorState 
         icmd = clampd(mp->speed_kp * e + ms->integ, -mp->current_max, mp->current_max);
     }
     double back_emf = mp->torque_constant * w;
+    double r_eq = 1.5 * mp->resistance;  /* V*I carries the copper loss 1.5 R_pp I^2 */
     if (mode == 0) {
         ms->current = 0.0;  /* bridge off: no current, the drive only measures the back-EMF */
     } else {
-        double vneed = mp->resistance * icmd + back_emf;
-        if (vneed > mp->voltage_max) icmd = (mp->voltage_max - back_emf) / mp->resistance;
-        else if (vneed < -mp->voltage_max) icmd = (-mp->voltage_max - back_emf) / mp->resistance;
+        double vneed = r_eq * icmd + back_emf;
+        if (vneed > mp->voltage_max) icmd = (mp->voltage_max - back_emf) / r_eq;
+        else if (vneed < -mp->voltage_max) icmd = (-mp->voltage_max - back_emf) / r_eq;
         double a = h / mp->current_tau;
         ms->current += (icmd - ms->current) * (a > 1.0 ? 1.0 : a);
         /* the bridge cannot apply more than voltage_max: the lagging current must not either */
-        ms->current = clampd(ms->current, (-mp->voltage_max - back_emf) / mp->resistance,
-                             (mp->voltage_max - back_emf) / mp->resistance);
+        ms->current = clampd(ms->current, (-mp->voltage_max - back_emf) / r_eq,
+                             (mp->voltage_max - back_emf) / r_eq);
     }
-    ms->voltage = mp->resistance * ms->current + back_emf;
-    /* What the drive draws from its DC bus: the motor's V*I plus the power stage's own losses while
-     * it is enabled (idle: logic, gate drive, fan; per amp: switching and conduction). A disabled
-     * drive draws nothing here (its logic supply is not part of the motor's energy). */
-    double power = ms->voltage * ms->current;
-    if (mode != 0) power += mp->drive_idle + mp->drive_loss_v * fabs(ms->current);
+    double i = ms->current;
+    ms->voltage = r_eq * i + back_emf;
+    double terminal = ms->voltage * i;
+    /* The drive's DC input: the terminal power plus the power stage's own losses while it is enabled
+     * (standing: gate drive, ripple switching, fan; per ampere: semiconductor threshold voltage and
+     * switching energy; per ampere squared: R_ds(on) / slope resistance, in the same 1.5*R*I^2
+     * convention). A disabled drive's stage draws nothing here; its always-on control electronics
+     * are not attributed to the motor. Energy fed back (supply < 0) is not counted as consumed:
+     * neither a rectifier-fed DC link nor a meter on the cabinet returns it. */
+    double supply = terminal;
+    if (mode != 0) supply += mp->drive_idle + mp->drive_loss_v * fabs(i) + 1.5 * mp->drive_loss_ohm * i * i;
     ms->bus_voltage = mp->supply_voltage;
-    ms->bus_current = mp->supply_voltage > 0.0 ? power / mp->supply_voltage : 0.0;
-    ms->energy_net += power * h;
-    if (power > 0.0) ms->energy += power * h;
-    ms->copper += mp->resistance * ms->current * ms->current * h;
+    ms->bus_current = mp->supply_voltage > 0.0 ? supply / mp->supply_voltage : 0.0;
+    ms->energy_net += terminal * h;
+    if (terminal > 0.0) ms->energy += terminal * h;
+    if (supply > 0.0) ms->energy_supply += supply * h;
+    ms->copper += r_eq * i * i * h;
 }
 
 static void brake_step(const MotorParams *mp, const MotorInputs *in, MotorState *ms, double h) {

@@ -14,7 +14,9 @@ typedef struct {
     double friction_coulomb, friction_load_ratio, friction_load_static, friction_viscous;
     double current_max, voltage_max, speed_max, speed_kp, speed_ki, current_tau;
     double brake_torque, brake_engage_delay, brake_release_delay, brake_coil_power;
-    double supply_voltage, drive_idle, drive_loss_v;  /* drive DC input and its losses */
+    /* the drive: DC input voltage and its own losses, which only the supply figure carries:
+     * standing (while enabled) + per ampere (threshold, switching) + per ampere squared (conduction) */
+    double supply_voltage, drive_idle, drive_loss_v, drive_loss_ohm;
     int brake_normally_on;
 } MotorParams;
 
@@ -44,11 +46,12 @@ typedef struct {
 } Inputs;
 
 typedef struct {
-    double angle, speed, current, voltage;
-    double bus_voltage, bus_current;  /* drive DC input [V], [A]: bus V*I = motor V*I + drive losses */
+    double angle, speed, current, voltage;  /* voltage*current = terminal power (model.c) */
+    double bus_voltage, bus_current;  /* drive DC input [V], [A]: bus V*I = terminal V*I + drive losses */
     double integ;             /* speed-loop integrator [A] */
     double tension, cable_len, cable0;
-    double energy, energy_net, copper;
+    double energy, energy_net, copper;  /* terminal: consumed, net; copper loss */
+    double energy_supply;     /* drive DC input, consumed (positive part) */
     double brake_timer;       /* time since the coil command last changed [s] */
     int brake_engaged, coil_seen;
     int drive_fault;          /* the drive has tripped and says so */

@@ -24,9 +24,9 @@ neighbour:                       # the previously placed box [DESIGN]
   height_m: 0.20
 
 cable:                           # Dyneema SK78, 1 mm [paper]
-  ea_N: 40000.0                  # [DESIGN] axial stiffness E·A; k = EA / unstretched length
+  ea_N: 40000.0                  # [DESIGN; datasheet as recalled, to verify: SK78 fibre modulus ≈ 110-120 GPa on the ≈ 0.35-0.4 mm² of fibre in a 1 mm braid] axial stiffness E·A; k = EA / unstretched length
   damping_Ns: 150.0              # [assumption] light: c = damping_Ns / length [N·s/m]; ζ = D/(2·sqrt(EA·m·L)) ≈ 10 % on 1 m with 14 kg
-  break_load_N: 1950.0           # [paper] logged against peak tensions
+  break_load_N: 1950.0           # [paper] "can carry up to 1.95 kN"; logged against peak tensions
 
 contact:                         # penalty contact of the box with ground and neighbour
   stiffness_N_m: 2.0e6           # [assumption] stiff enough for < 0.1 mm static sink at 30 kg
@@ -41,33 +41,36 @@ motors:
   # voltage × current is the motor's terminal power with the copper loss 1.5·R_pp·I². The drive's
   # own losses (drive_idle_W, drive_loss_V, drive_loss_ohm) are NOT terminal power: they appear only
   # in the supply figure (truth.energy_supply_M, bus_voltage × bus_current).
-  top:                           # Beckhoff AM8032 on AX5203, gear 70, drum 42 mm [paper]
-    torque_constant_Nm_A: 0.80   # [DESIGN] kT = kE [V·s/rad]
+  # Sources: [datasheet] as named; "as recalled, to verify" where the figure is from memory of the
+  # published datasheet (no internet here); [fitted: …] from scripts/calibrate_plant.py against the
+  # paper's per-phase figures that a terminal-power model can represent (docs/energy_model.md).
+  top:                           # Beckhoff AM8032-wEyz (winding E, 400 V) on an AX5203 channel, 70:1 planetary, drum 42 mm [paper]
+    torque_constant_Nm_A: 0.803  # [datasheet AM8032-wEyz] M0 2.37 Nm / I0 2.95 A rms (AM8000 manual: M0 = I0 × KT)
     resistance_ohm: 4.4          # [datasheet as recalled, to verify] AM8032-wEyz winding R_pp at 20 °C
-    inertia_kgm2: 1.13e-4        # [datasheet] rotor + brake, drum reflected through 70:1 is negligible
-    gear_ratio: 70.0             # [paper]
+    inertia_kgm2: 1.13e-4        # [datasheet as recalled, to verify] AM8032 rotor with holding brake ≈ 0.91 kg·cm² + planetary input stage ≈ 0.22 kg·cm² [assumption]; the drum through 70:1 is negligible
+    gear_ratio: 70.0             # [paper]; a two-stage planetary (7 × 10) [assumption: type not named in the paper]
     drum_radius_m: 0.042         # [paper]
     friction_coulomb_Nm: 0.020   # [calibration, Table 1 top swing 1-2 / 3-4] gear friction at the motor, no load
     friction_load_ratio: 0.25    # [calibration, Table 1 top, both methods] load-dependent gear friction while turning (η ≈ 0.8, a 3-stage planetary's)
     friction_load_ratio_static: 1.45  # [paper §5: "the weight of the payload cannot overcome the friction of the top motor"] at rest: > 1, so the load cannot start the gear
     friction_viscous_Nms: 1.0e-4 # [calibration, Table 1 top, both methods]
-    current_max_A: 6.0           # [assumption] AX5203 channel continuous current
+    current_max_A: 7.5           # [datasheet as recalled, to verify] AX5203 peak output current per channel (rated 3 A rms, motor I0 2.95 A, I0max ≈ 5 × I0)
     voltage_max_V: 650.0         # [derived] space-vector PWM on the 565 V DC link: line-line peak ≤ V_dc, i.e. kT·ω ≤ √(3/2)·565 ≈ 692 V, less ≈ 6 % modulation margin (6000 rpm needs 504 V)
-    speed_max_rad_s: 628.0       # [datasheet] 6000 rpm
+    speed_max_rad_s: 628.0       # [datasheet AM8032-wEyz] rated speed 6000 rpm at 400 V
     speed_kp_A_s: 0.05           # [assumption] drive speed loop, ~350 rad/s bandwidth on the rotor inertia
     speed_ki_A: 2.0              # [assumption]
     current_time_constant_s: 3.0e-4  # [assumption] closed current loop
-    brake_holding_torque_Nm: 2.5 # [datasheet] AM8032 holding brake
-    brake_engage_delay_s: 0.020  # [datasheet] order of AM803x brake engage time
-    brake_release_delay_s: 0.040 # [datasheet]
+    brake_holding_torque_Nm: 2.5 # [datasheet as recalled, to verify] AM803x holding brake (≈ 4.2 kN at the cable through 70:1 and 42 mm)
+    brake_engage_delay_s: 0.020  # [datasheet as recalled, to verify] AM803x brake application delay
+    brake_release_delay_s: 0.040 # [datasheet as recalled, to verify] AM803x brake release delay
     brake_normally_on: true      # [paper]
-    brake_coil_power_W: 11.0     # [paper]
+    brake_coil_power_W: 11.0     # [paper] "a power of 11 W is required to deactivate the brake"
     bus_voltage_V: 565.0         # [physics] AX5203 DC link: 400 V mains rectified, 400·√2
     drive_idle_W: 10.0           # [estimate, to verify against the AX5203 datasheet's power loss] standing consumption of the enabled axis: gate drive, switching of the ripple current, fan share (supply figure only)
     drive_loss_V: 5.0            # [estimate from IGBT physics] W per A: threshold voltage ≈ 1 V over three phases (2.7 W/A) + switching energy ≈ 0.12 mJ/A at 565 V and 8 kHz (2.6 W/A) (supply figure only)
     drive_loss_ohm: 0.2          # [estimate] IGBT slope resistance ≈ 0.1 Ω per device, two in the 1.5·R·I² convention (supply figure only)
-  left:                          # 188 W BLDC on VESC, gear 8 × 30/16, shaft radius 8 mm [paper]
-    torque_constant_Nm_A: 0.0153 # [DESIGN] 15,000 rpm unloaded at 24 V: kE = 24 / 1571
+  left:                          # 188 W BLDC (type not named in the paper), internal 8:1 planetary + 30/16 belt, shaft radius 8 mm, on a VESC 6 [paper]
+    torque_constant_Nm_A: 0.0153 # [DESIGN] ≈ 15,000 rpm unloaded at 24 V: kE = 24 V / 1571 rad/s (V·I = P convention)
     resistance_ohm: 0.25         # [estimate, no datasheet] winding R_pp of a 24 V, ≈ 200 W, 15,000 rpm class BLDC (0.1-0.3 Ω)
     inertia_kgm2: 4.0e-6         # [DESIGN] acts like 14 kg on the cable through 15:1 and 8 mm
     gear_ratio: 15.0             # [paper] 8 × 30/16
@@ -76,12 +79,12 @@ motors:
     friction_load_ratio: 0.0     # planetary + belt: back-drivable
     friction_load_ratio_static: 0.0
     friction_viscous_Nms: 5.0e-7 # [assumption] ≈ 0.9 N at the cable at 0.6 m/s
-    current_max_A: 15.0          # [assumption] VESC current limit for this motor
-    voltage_max_V: 24.0          # [assumption] 24 V supply
+    current_max_A: 15.0          # [assumption] VESC motor current limit configured for this motor (≈ 1.5 × its rated ≈ 10 A)
+    voltage_max_V: 24.0          # [DESIGN] 24 V supply: kT·ω ≤ 24 V in the V·I = P convention (15,000 rpm unloaded)
     speed_max_rad_s: 1571.0      # [DESIGN] 15,000 rpm
     speed_kp_A_s: 0.08           # [assumption] VESC speed PID
     speed_ki_A: 2.0              # [assumption]
-    current_time_constant_s: 2.0e-4
+    current_time_constant_s: 2.0e-4  # [assumption]
     brake_holding_torque_Nm: 0.30  # [assumption] ≈ 560 N at the cable
     brake_engage_delay_s: 0.015  # [assumption]
     brake_release_delay_s: 0.025 # [assumption]
@@ -91,7 +94,7 @@ motors:
     drive_idle_W: 0.3            # [estimate] VESC 6 gate drive while switching: 6 MOSFETs × Qg ≈ 100 nC × 12 V × 30 kHz ≈ 0.2 W + gate driver (supply figure only; modelled: the VESC's telemetry cannot see it)
     drive_loss_V: 0.1            # [estimate] switching at 24 V, 30 kHz, ≈ 100 ns transitions, W per A (supply figure only)
     drive_loss_ohm: 0.004        # [datasheet as recalled, to verify] VESC 6 MOSFET R_ds(on) ≈ 1.5 mΩ, two in the 1.5·R·I² convention, + 0.5 mΩ shunt and copper (supply figure only)
-  right:
+  right:                         # as left
     torque_constant_Nm_A: 0.0153
     resistance_ohm: 0.25
     inertia_kgm2: 4.0e-6

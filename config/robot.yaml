@@ -41,6 +41,8 @@ motors:
   # voltage × current is the motor's terminal power with the copper loss 1.5·R_pp·I². The drive's
   # own losses (drive_idle_W, drive_loss_V, drive_loss_ohm) are NOT terminal power: they appear only
   # in the supply figure (truth.energy_supply_M, bus_voltage × bus_current).
+  # Gear friction at the motor shaft: friction_coulomb_Nm + friction_load_ratio·|load torque| +
+  # friction_viscous_Nms·ω while turning; friction_load_ratio_static (breakaway, ≤ 2 × sliding) at rest.
   # Sources: [datasheet] as named; "as recalled, to verify" where the figure is from memory of the
   # published datasheet (no internet here); [fitted: …] from scripts/calibrate_plant.py against the
   # paper's per-phase figures that a terminal-power model can represent (docs/energy_model.md).
@@ -50,10 +52,10 @@ motors:
     inertia_kgm2: 1.13e-4        # [datasheet as recalled, to verify] AM8032 rotor with holding brake ≈ 0.91 kg·cm² + planetary input stage ≈ 0.22 kg·cm² [assumption]; the drum through 70:1 is negligible
     gear_ratio: 70.0             # [paper]; a two-stage planetary (7 × 10) [assumption: type not named in the paper]
     drum_radius_m: 0.042         # [paper]
-    friction_coulomb_Nm: 0.020   # [calibration, Table 1 top swing 1-2 / 3-4] gear friction at the motor, no load
-    friction_load_ratio: 0.25    # [calibration, Table 1 top, both methods] load-dependent gear friction while turning (η ≈ 0.8, a 3-stage planetary's)
-    friction_load_ratio_static: 1.45  # [paper §5: "the weight of the payload cannot overcome the friction of the top motor"] at rest: > 1, so the load cannot start the gear
-    friction_viscous_Nms: 1.0e-4 # [calibration, Table 1 top, both methods]
+    friction_coulomb_Nm: 0.19    # [fitted to Table 1's top rows, lifts/drops/fine positioning of both methods: scripts/calibrate_plant.py, bounds 0.09-0.30] planetary drag (seals, bearings, churning) at the motor; alone it holds 14 kg (0.082 N·m)
+    friction_load_ratio: 0.18    # [fitted, same figures, bounds 0.05-0.25] mesh losses while turning: η = 1/(1+μ) = 0.85 driving, 1-μ = 0.82 back-driven
+    friction_load_ratio_static: 0.27  # [assumption] μs/μk = 1.5 (lubricated gear mesh, breakaway). Not back-driven below τc/((1-μs)·g·r/n) = 44 kg hanging from the top cable alone; 100 kg (0.59 N·m) back-drives it: the normally-on brake holds whenever the drive is off
+    friction_viscous_Nms: 0.0    # [fitted, at its lower bound 0: the two speeds in the fitted phases cannot tell it from the drag]
     current_max_A: 7.5           # [datasheet as recalled, to verify] AX5203 peak output current per channel (rated 3 A rms, motor I0 2.95 A, I0max ≈ 5 × I0)
     voltage_max_V: 650.0         # [derived] space-vector PWM on the 565 V DC link: line-line peak ≤ V_dc, i.e. kT·ω ≤ √(3/2)·565 ≈ 692 V, less ≈ 6 % modulation margin (6000 rpm needs 504 V)
     speed_max_rad_s: 628.0       # [datasheet AM8032-wEyz] rated speed 6000 rpm at 400 V
@@ -75,10 +77,10 @@ motors:
     inertia_kgm2: 4.0e-6         # [DESIGN] acts like 14 kg on the cable through 15:1 and 8 mm
     gear_ratio: 15.0             # [paper] 8 × 30/16
     drum_radius_m: 0.008         # [paper]
-    friction_coulomb_Nm: 0.0015  # [DESIGN] ≈ 2.8 N drag at the cable: the swing still reaches its apex near x = 0.3
-    friction_load_ratio: 0.0     # planetary + belt: back-drivable
-    friction_load_ratio_static: 0.0
-    friction_viscous_Nms: 5.0e-7 # [assumption] ≈ 0.9 N at the cable at 0.6 m/s
+    friction_coulomb_Nm: 0.0018  # [fitted to Table 1's side rows (lifts of both methods, the swing's far-side reel-in, clearance), bounds 0.001-0.003 from DESIGN §5: more drag pulls the swing's apex short] planetary + belt + shaft bearings + guide pulleys
+    friction_load_ratio: 0.30    # [fitted, at its upper bound 0.3: η = 0.77 for planetary × belt × guide pulleys (more would double the near drum's inertia in the swing); the paper's 71 J lift is still 37 J above it, docs/energy_model.md]
+    friction_load_ratio_static: 0.45  # [assumption] μs/μk = 1.5
+    friction_viscous_Nms: 1.0e-7 # [fitted, bounds 0-2e-6]
     current_max_A: 15.0          # [assumption] VESC motor current limit configured for this motor (≈ 1.5 × its rated ≈ 10 A)
     voltage_max_V: 24.0          # [DESIGN] 24 V supply: kT·ω ≤ 24 V in the V·I = P convention (15,000 rpm unloaded)
     speed_max_rad_s: 1571.0      # [DESIGN] 15,000 rpm
@@ -100,10 +102,10 @@ motors:
     inertia_kgm2: 4.0e-6
     gear_ratio: 15.0
     drum_radius_m: 0.008
-    friction_coulomb_Nm: 0.0015
-    friction_load_ratio: 0.0
-    friction_load_ratio_static: 0.0
-    friction_viscous_Nms: 5.0e-7
+    friction_coulomb_Nm: 0.0018
+    friction_load_ratio: 0.30
+    friction_load_ratio_static: 0.45
+    friction_viscous_Nms: 1.0e-7
     current_max_A: 15.0
     voltage_max_V: 24.0
     speed_max_rad_s: 1571.0

@@ -189,12 +189,13 @@ def test_static_hold_settles_and_tensions_balance_weight(fmu_path):
 def test_pendulum_half_period_slack_and_payout(fmu_path):
     """Top brake holding, side drives disabled with released brakes, box released from (-0.3, 0.5).
 
-    Measured (this model): the first half swing takes 1.210 s against 1.031 s for a free pendulum
-    (+17 %): the near drum (4e-6 kg.m2 behind 15:1 and 8 mm, 14 kg reflected, 2.8 N drag) is
-    dragged up to cable speed, then overruns and slackens, so the apex is x = 0.219, not 0.30
-    (an independent point-mass simulation of the same geometry gives the same apex and time).
-    From then on no side cable is taut and every half swing is the clean large-amplitude pendulum
-    (12.09 deg, radius 1.048 m): 1.0296 s against 1.0295 s (+0.01 %).
+    Measured (this model): the first half swing takes 1.281 s against 1.030 s for a free pendulum
+    (+24 %): the near drum (4e-6 kg.m2 behind 15:1 and 8 mm, 14 kg reflected; 3.4 N Coulomb drag
+    at the cable, and back-driven through mesh friction mu = 0.3, so its inertia and drag weigh
+    1/(1-mu) as much) is dragged up to cable speed, then overruns and slackens, so the apex is
+    x = 0.196, not 0.30 (the method's far side reels in during the swing and carries the box
+    further). From then on no side cable is taut and every half swing is the clean large-amplitude
+    pendulum (10.81 deg, radius 1.048 m): 1.0290 s against 1.0289 s (+0.01 %).
     """
     assert ellipk(0.0) == pytest.approx(math.pi / 2, rel=1e-15)
     assert ellipk(math.sqrt(0.5)) == pytest.approx(1.854074677301372, rel=1e-14)
@@ -239,19 +240,47 @@ def test_pendulum_half_period_slack_and_payout(fmu_path):
     assert -left_angle[-1] * c > geometric > 0.3
 
 
-# -- 4. the top winch is not back-drivable ---------------------------------------------------------
-@pytest.mark.parametrize("mass", [14.0, 30.0])
-@pytest.mark.parametrize("side", [HOLD, FREE], ids=["sides_holding", "sides_released"])
-def test_top_winch_not_back_drivable(fmu_path, mass, side):
+# -- 4. the top gear: not back-driven by the paper's payload, back-driven by a heavy one -----------
+def top_hold_limit_kg(cfg) -> float:
+    """The model's claim: a load hanging from the top cable alone starts the gear (drive disabled,
+    brake released) once its torque at the motor exceeds tau_c + mu_s * load, i.e. above
+    tau_c / ((1 - mu_s) * g * r / n)."""
+    mp = cfg.motors.top
+    per_kg = cfg.plant.gravity_m_s2 * mp.drum_radius_m / mp.gear_ratio
+    return mp.friction_coulomb_Nm / ((1.0 - mp.friction_load_ratio_static) * per_kg)
+
+
+def _release_top(fmu_path, mass: float, side: MotorCommand, hold_s: float = 2.1):
     t_release = 4.0  # let the start's cable ringing die out first (light damping)
 
     def command(t):
         return OutputImage(MotorCommand(brake_coil=t >= t_release), side, side)
 
     tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0", f"payload.mass={mass}"], command,
-                  t_release + 2.1)
+                  t_release + hold_s)
     released = tr.at(t_release + tr.cfg.motors.top.brake_release_delay_s + DT)
     assert np.all(tr["top.brake_engaged"][released:] == 0)  # the brake really is open
+    return tr, t_release, released
+
+
+def test_the_papers_payload_cannot_back_drive_the_top_gear_but_a_heavy_one_can():
+    """Paper §5: "the weight of the payload cannot overcome the friction of the top motor, due to
+    its high gear ratio" — at 14 kg (0.082 N·m at the motor) with margin; 100 kg (0.59 N·m) is
+    beyond the planetary's drag, which is why the normally-on brake holds whenever the drive is off."""
+    cfg = load_config()
+    limit = top_hold_limit_kg(cfg)
+    assert 14.0 * 1.2 < limit < 100.0
+    mp = cfg.motors.top
+    assert mp.friction_load_ratio <= mp.friction_load_ratio_static <= 2.0 * mp.friction_load_ratio  # mu_s/mu_k
+    assert mp.friction_load_ratio < 0.5  # a planetary, not a self-locking worm (forward efficiency > 2/3)
+
+
+@pytest.mark.parametrize("mass", [14.0, "0.9 limit"])
+@pytest.mark.parametrize("side", [HOLD, FREE], ids=["sides_holding", "sides_released"])
+def test_top_gear_holds_below_its_limit_with_drive_off_and_brake_released(fmu_path, mass, side):
+    if mass == "0.9 limit":
+        mass = round(0.9 * top_hold_limit_kg(load_config()), 2)
+    tr, t_release, released = _release_top(fmu_path, mass, side)
     assert np.all(tr["top.angle"] == 0.0) and np.all(tr["top.speed"] == 0.0)
     y = tr["truth.y"]
     before = y[tr.at(t_release - 0.2):tr.at(t_release)].mean()
@@ -260,32 +289,46 @@ def test_top_winch_not_back_drivable(fmu_path, mass, side):
     assert np.max(before - y[released:]) < 1e-3
 
 
-@pytest.mark.parametrize("sliding_ratio", [None, 1.45], ids=["calibrated", "self_locking_while_turning"])
-def test_top_gear_locks_at_rest_but_not_while_turning(fmu_path, sliding_ratio):
-    """Stiction holds the load (above), but a turning gear runs on its lower sliding friction: while
-    the drive lowers the box it must hold it back with reel-in current, and if its torque goes
-    away mid-lowering the load keeps driving the gear down until the brake takes it. With a
-    sliding ratio above 1 the same gear stops by itself."""
-    t_off = 1.5
+@pytest.mark.parametrize("mass", ["1.1 limit", 100.0])
+def test_top_gear_is_back_driven_above_its_limit(fmu_path, mass):
+    """Sides released: the box hangs from the top cable alone. Above the limit the released gear
+    turns and the box sinks; below it (previous test) nothing moves."""
+    if mass == "1.1 limit":
+        mass = round(1.1 * top_hold_limit_kg(load_config()), 2)
+    tr, t_release, released = _release_top(fmu_path, mass, FREE, hold_s=0.6)
+    assert np.all(tr["top.angle"][:tr.at(t_release)] == 0.0)  # the brake held it until then
+    assert tr["top.angle"][-1] < -1.0 and tr["top.speed"][-1] < -1.0  # paying out, cable unreeling
+    y = tr["truth.y"]
+    assert y[tr.at(t_release)] - y[-1] > 2e-3
+
+
+@pytest.mark.parametrize("mass", [14.0, 100.0])
+def test_lowering_needs_the_drive_at_14kg_but_is_overhauling_at_100kg(fmu_path, mass):
+    """Paper §5: the top "still needs to be powered in order to drop the payload". At 14 kg the drive
+    pushes the lowering (negative current) and the gear stops by itself when its torque goes; at
+    100 kg the load overhauls the gear: the drive holds it back (positive current) and, with its
+    torque gone and the brake open, the load runs it down faster."""
+    t_start, t_off = 3.0, 4.5
 
     def command(t):
+        if t < t_start:  # brake holding while the start's ringing dies out
+            return OutputImage(MotorCommand(), FREE, FREE)
         top = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=-100.0, brake_coil=True) if t < t_off \
             else MotorCommand(brake_coil=True)
         return OutputImage(top, FREE, FREE)
 
-    over = ["payload.y0=0.6", "payload.x0=0.0"]
-    if sliding_ratio is not None:
-        over.append(f"motors.top.friction_load_ratio={sliding_ratio}")
-    tr = simulate(fmu_path, over, command, t_off + 0.3)
-    lowering = slice(tr.at(0.8), tr.at(t_off))
+    tr = simulate(fmu_path, ["payload.y0=0.6", "payload.x0=0.0", f"payload.mass={mass}"], command, t_off + 0.3)
+    lowering = slice(tr.at(t_start + 0.8), tr.at(t_off))
     assert abs(tr["top.speed"][lowering].mean() + 100.0) < 1.0
     w_after = tr["top.speed"][tr.at(t_off + 0.2):]
-    if sliding_ratio is None:
-        assert tr["top.current"][lowering].mean() > 0.0  # holding the overhauling load back
-        assert np.all(w_after < -100.0)  # still running down, faster
-    else:
+    if mass < top_hold_limit_kg(tr.cfg):
         assert tr["top.current"][lowering].mean() < 0.0  # it has to be driven down
         assert np.all(w_after == 0.0)
+        energy = tr["truth.energy_top"]
+        assert energy[tr.at(t_off)] - energy[tr.at(t_start + 0.8)] > 1.0  # lowering consumes energy
+    else:
+        assert tr["top.current"][lowering].mean() > 0.0  # holding the overhauling load back
+        assert np.all(w_after < -100.0)  # still running down, faster
 
 
 # -- 5. drive modes, limits, energy ----------------------------------------------------------------

@@ -133,8 +133,11 @@ static void winch_step(const MotorParams *mp, MotorState *ms, double h) {
     double tau_load = -ms->tension * c;
     double scale = 1.0 / (1.0 + h * mp->friction_viscous / mp->inertia);
     double w_free = (ms->speed + h / mp->inertia * (tau_motor + tau_load)) * scale;
-    /* a shaft at rest is held by the static (stiction) ratio, a turning one slowed by the sliding
-     * one: a gear can be statically self-locking (ratio > 1) yet run efficiently once moving */
+    /* Gear friction at the motor: Coulomb drag + load-dependent part (mesh losses, proportional to
+     * the torque the gear transmits: efficiency 1/(1+mu) driving, 1-mu back-driven) + viscous.
+     * At rest the load-dependent part uses the static ratio (mu_s, breakaway). The shaft stays at
+     * rest while |drive + load torque| <= tau_c + mu_s*|load| (+ brake): a planetary with drag is
+     * not back-driven by a load below tau_c / (1 - mu_s), and is back-driven above it. */
     double load = fabs(tau_load), brake = ms->brake_engaged ? mp->brake_torque : 0.0;
     double f_slide = mp->friction_coulomb + mp->friction_load_ratio * load + brake;
     double f_hold = ms->speed == 0.0 ? mp->friction_coulomb + mp->friction_load_static * load + brake : f_slide;

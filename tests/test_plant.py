@@ -441,7 +441,7 @@ def test_terminal_energy_from_the_trace_is_the_plants_within_a_tenth_of_a_percen
 
     Setpoints are held here. A setpoint that changes every scan (a profile, camera feedback) kicks
     the drive's speed loop at every scan, and the 1 ms sample misses that intra-scan current
-    transient: ≈ 0.05 % on the swing method's run, ≈ 0.3 % on the PTP baseline's top
+    transient: 0.03 % on the swing method's top, 0.25 % on the PTP baseline's top
     (docs/energy_model.md)."""
     tr = simulate(fmu_path, ["payload.y0=0.4", "payload.x0=-0.1"], _held_command, 4.0)
     for m in MOTORS:

@@ -434,8 +434,7 @@ class PlantSide:
                     power_W=img.top.power_W)
         for j, name in ((1, "left"), (2, "right")):
             fb = img.motor(name)
-            self.vescs[name].publish(t_dev, fb.angle_rad, fb.speed_rad_s, fb.current_A, fb.voltage_V,
-                                     bus[2 * j], bus[2 * j + 1])
+            self.vescs[name].publish(t_dev, fb.angle_rad, fb.speed_rad_s, fb.current_A, fb.voltage_V, bus[2 * j])
         self.gateway.to_link()
         if img.camera_frame != self._cam_frame:
             self._cam_frame = img.camera_frame

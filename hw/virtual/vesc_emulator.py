@@ -74,13 +74,14 @@ class VescEmulator:
         return MotorCommand(DriveMode.CURRENT, current_set_A=d * cmd.value)
 
     def publish(self, t_s: float, angle_rad: float, speed_rad_s: float, current_A: float,
-                voltage_V: float, bus_voltage_V: float | None = None, bus_current_A: float | None = None) -> None:
+                voltage_V: float, bus_voltage_V: float | None = None) -> None:
         """Plant state at `t_s` (SI, positive reels in) → status frames when their period is due.
 
-        `bus_voltage_V`/`bus_current_A`: the drive's DC input as the plant models it (motor V·I plus
-        the stage losses) → V_in in STATUS_5 and I_in in STATUS_4, so V_in·I_in is the power the
-        plant integrates. Without them: V_in is the configured supply and the bridge is taken as
-        lossless (I_in = V·I / V_in)."""
+        `bus_voltage_V`: the drive's DC input voltage as the plant models it (default: the configured
+        supply) → V_in in STATUS_5. I_in in STATUS_4 is what a VESC reports: its estimate from the
+        motor side (modulation × phase current, I_in = V·I / V_in), which cannot see the drive's own
+        losses — so the virtual cell's supply figure for the side motors is that telemetry, as on a real
+        VESC, not the plant's modelled DC input."""
         self._speed = speed_rad_s
         if t_s + 1e-9 < self._next_status_t:
             return
@@ -90,11 +91,8 @@ class VescEmulator:
         if not self.status_enabled:
             return
         cid, d, pp = self.node.controller_id, self.node.direction, self.node.pole_pairs
-        if bus_voltage_V is None or bus_current_A is None or bus_voltage_V <= 0.0:
-            v_in = self.supply_voltage_V
-            i_in = voltage_V * current_A / v_in
-        else:
-            v_in, i_in = bus_voltage_V, bus_current_A
+        v_in = bus_voltage_V if bus_voltage_V is not None and bus_voltage_V > 0.0 else self.supply_voltage_V
+        i_in = voltage_V * current_A / v_in
         duty = max(-1.0, min(1.0, voltage_V / v_in))
         angle_deg = math.degrees(angle_rad) % 360.0
         for arb, data in (

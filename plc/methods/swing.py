@@ -185,7 +185,10 @@ class SwingProgram(Program):
 
     def _drop(self, img: InputImage) -> OutputImage:
         e = self.est
-        w_top = self.geo.reel_speed(TOP, e.x, e.y, 0.0, self._vertical(img.t_s))
+        v = self._vertical(img.t_s)
+        if img.t_s - self.profile_t0 >= self.profile.duration_s:
+            v = -self.c.creep_speed_m_s  # the profile ran out above the ground (stretch, gear): creep down until (4)
+        w_top = self.geo.reel_speed(TOP, e.x, e.y, 0.0, v)
         right = brake_then_off(img.right, current(self.c.swing_tension_current_A)) if self.right_brake.engaged else FREE
         return OutputImage(release_then(img.top, velocity(w_top)), self._left(), right)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import bisect
 import json
+import math
 from pathlib import Path
 
 from plc.core.images import MOTORS
@@ -242,29 +243,54 @@ def _read_trace(path: Path) -> tuple[tuple[str, ...], list[tuple]]:
 
 
 def _differences_markdown(sw: dict, pt: dict) -> list[str]:
-    """Per-motor totals beside the paper's, and the top's energy against its brake-released time:
-    the paper's Table 1 top energies scale with that time, which our timeline sets."""
+    """Per motor and phase, ours beside the paper's, and the arithmetic of the figures a model of the
+    motor's terminal power cannot reproduce (docs/energy_model.md §5 has the full account)."""
     lines = ["## Where the figures differ from the paper's", "",
-             "Per-motor totals over the paper's phases [J]:", "",
-             "| motor | swing | paper | PTP | paper | PTP − swing | paper |", "|---|---|---|---|---|---|---|"]
-    rows_s, rows_p = _phase_rows(sw)[0], _phase_rows(pt)[0]
-    for m in MOTORS:
-        o_s, o_p = sum(rows_s[m]), sum(rows_p[m])
-        p_s, p_p = sum(PAPER_TABLE1["swing"][m]), sum(PAPER_TABLE1["ptp"][m])
-        lines.append(f"| {m} | {o_s:.1f} | {p_s:.1f} | {o_p:.1f} | {p_p:.1f} | {o_p - o_s:+.1f} | {p_p - p_s:+.1f} |")
-    # the paper's released times from Table 2: coil energy / coil power (PTP: the side coils, on all run)
-    paper_t_s = PAPER_TABLE2["swing"]["top"] / PAPER_COIL_W["top"]
-    paper_t_p = PAPER_TABLE2["ptp"]["left"] / PAPER_COIL_W["side"]
-    paper_e = sum(PAPER_TABLE1["ptp"]["top"]) / sum(PAPER_TABLE1["swing"]["top"])
-    t_s, t_p = sw["energy_J"]["brake_on_s"]["top"], pt["energy_J"]["brake_on_s"]["top"]
-    e_ratio = pt["energy_J"]["motors"]["top"]["total"] / sw["energy_J"]["motors"]["top"]["total"]
-    lines += ["", f"- Top motor, PTP/swing: energy ratio ours {e_ratio:.2f}, paper {paper_e:.2f}; the time the "
-              f"top brake is released, ours {t_p:.2f} s / {t_s:.2f} s = {t_p / t_s:.2f}, paper (Table 2) "
-              f"{paper_t_p:.2f} s / {paper_t_s:.2f} s = {paper_t_p / paper_t_s:.2f}. The top's energy follows "
-              "the time its axis is enabled; in our geometry the swing and the slide (top braked) are short "
-              "pendulum half-periods, so our swing releases the top for a larger share of the run than the "
-              "paper's did.",
-              _side_motor_note(pt.get("config", {}).get("ptp.variant", "paper")), ""]
+             "Terminal energy per phase [J], ours − paper (the paper's in brackets):", "",
+             "| motor | method | " + " | ".join(PHASES_SWING) + " |", "|---|---|" + "---|" * len(PHASES_SWING)]
+    for name, s in (("swing", sw), ("ptp", pt)):
+        rows = _phase_rows(s)[0]
+        for m in MOTORS:
+            cells = [f"{o - p:+.1f} ({p:.1f})" for o, p in zip(rows[m], PAPER_TABLE1[name][m], strict=True)]
+            if name == "ptp":  # 3→5 spans the swing's 3→4 and 4→5
+                cells = cells[:2] + [cells[2] + " ⟵ 3→5", ""] + cells[3:]
+            lines.append(f"| {m} | {name} | " + " | ".join(cells) + " |")
+    t_sw = {m["id"]: m["t"] for m in sw["monitors"]}
+    t_pt = {m["id"]: m["t"] for m in pt["monitors"]}
+    cell = sw["cell"]
+    lines.append("")
+    if 2 in t_sw and 3 in t_sw:
+        d = t_sw[3] - t_sw[2]
+        p = PAPER_TABLE1["swing"]["top"][1]
+        ours = sw["energy_J"]["motors"]["top"]["phases"].get("2-3", 0.0)
+        sup = sw["energy_J"]["motors"]["top"]["supply"]["phases"].get("2-3", 0.0)
+        lines.append(f"- Swing 2→3, top: the top brake holds and its drive is off, so its terminal power is zero "
+                     f"(ours {ours:.2f} J: the brake engaging). The paper's {p:.2f} J over the {d:.2f} s swing is a "
+                     f"steady {p / d:.1f} W — a standing draw of the drive, not terminal power (our supply "
+                     f"figure in that phase: {sup:.2f} J).")
+    if 2 in t_pt and 3 in t_pt:
+        (tx, ty), (x0, _), h, xd = cell["pulleys_m"]["top"], cell["start_m"], cell["lift_height_m"], cell["drop_x_m"]
+        l0, ld, lmin = math.hypot(x0 - tx, h - ty), math.hypot(xd - tx, h - ty), abs(h - ty)
+        # the cable shortens until the box passes under the pulley, then lengthens again
+        travel = (l0 - lmin) + (ld - lmin) if min(x0, xd) < tx < max(x0, xd) else abs(ld - l0)
+        rad = travel / cell["cable_m_per_rad"]["top"]
+        p = PAPER_TABLE1["ptp"]["top"][1]
+        ours = pt["energy_J"]["motors"]["top"]["phases"].get("2-3", 0.0)
+        lines.append(f"- PTP 2→3 (transport), top: the top cable travels only {travel * 1000:.0f} mm in all "
+                     f"({rad:.0f} rad at the motor) while the box moves sideways. The paper's {p:.2f} J there would "
+                     f"take {p / rad:.2f} N·m of friction at the motor over that travel; ours is {ours:.2f} J. "
+                     "A DC-link voltage × motor "
+                     "current reading fits this figure but doubles the drops' (docs/energy_model.md).")
+    lift_kg = cell["payload_kg"]
+    work = lift_kg * 9.81 * (cell["lift_height_m"] - cell["start_m"][1])
+    left_paper = PAPER_TABLE1["swing"]["left"][0]
+    top_paper = PAPER_TABLE1["swing"]["top"][0]
+    ours_lift = sum(sw["energy_J"]["motors"][m]["phases"].get("1-2", 0.0) for m in ("top", "left")) or 1e-9
+    lines.append(f"- Lift 1→2: raising {lift_kg:g} kg by {cell['lift_height_m'] - cell['start_m'][1]:.2f} m is "
+                 f"{work:.1f} J of work; the paper's top + left lift, {top_paper + left_paper:.1f} J, implies a "
+                 f"drivetrain efficiency of {work / (top_paper + left_paper):.2f} overall, ours "
+                 f"{work / ours_lift:.2f}.")
+    lines += [_side_motor_note(pt.get("config", {}).get("ptp.variant", "paper")), ""]
     return lines
 
 

@@ -58,6 +58,7 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
     if truth:
         fx, fy = truth["truth.x"], truth["truth.y"]
         energy["truth"] = {m: round(truth[f"truth.energy_{m}"], 4) for m in MOTORS}
+        energy["truth_supply"] = {m: round(truth[f"truth.energy_supply_{m}"], 4) for m in MOTORS}
         energy["copper"] = {m: round(truth[f"truth.copper_{m}"], 4) for m in MOTORS}
         peak = {m: round(max(_truth_series(trace, f"truth.tension_{m}") or [0.0]), 2) for m in MOTORS}
     else:
@@ -104,7 +105,12 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
         "cell": {"box_m": [cfg.box.width_m, cfg.box.height_m],
                  "neighbour": {"centre_m": list(cfg.neighbour.centre_m), "width_m": cfg.neighbour.width_m,
                                "height_m": cfg.neighbour.height_m},
-                 "cable_break_load_N": cfg.cable.break_load_N},
+                 "cable_break_load_N": cfg.cable.break_load_N,
+                 "pulleys_m": {"top": list(cfg.geometry.pulley_top_m), "left": list(cfg.geometry.pulley_left_m),
+                               "right": list(cfg.geometry.pulley_right_m)},
+                 "cable_m_per_rad": {m: getattr(cfg.motors, m).cable_m_per_rad for m in MOTORS},
+                 "start_m": [cfg.payload.x0, cfg.payload.y0], "lift_height_m": cfg.task.lift_height,
+                 "drop_x_m": cfg.task.target_x + cfg.controller.drop_offset_m, "payload_kg": cfg.payload.mass},
         "peak_tension_N": peak,
         "peak_tension_source": "plant" if truth else "estimate from motor current (braked cables not seen)",
         "fault": fault,

@@ -68,24 +68,41 @@ def test_saving_is_computed_from_the_totals_and_reported(comparison):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
 
 
-def test_saving_on_the_default_config_holds_its_measured_level(comparison):
-    """Regression guard on the calibrated plant: 22.4 % measured (the paper's 31 % is not reached;
-    README: where the figures differ). A plant or controller change that erodes it fails here."""
+def test_the_saving_comes_from_the_brakes_and_holds_its_measured_level(comparison):
+    """On the physical plant the swing saves 15 % of the paper's measure against the paper's PTP, most
+    of it in the brake coils (top braked in the swing and slide; sides braked when slack). A plant or
+    controller change that erodes it fails here; the paper's 31 % is not reached (docs/energy_model.md)."""
     _, c = comparison
-    assert c["savings_percent"] >= 20.0
+    sw, pt = c["swing"]["energy_J"], c["ptp"]["energy_J"]
+    assert c["savings_percent"] >= 12.0 and c["supply_savings_percent"] >= 12.0
+    brake_saving = pt["brakes_total"] - sw["brakes_total"]
+    assert brake_saving > 0.5 * (pt["total"] - sw["total"])
 
 
-def test_joint_space_ptp_servoes_the_far_cable_and_spends_more_there(comparison):
-    _, c = comparison
-    cfg = load_config(overrides=["ptp.far_side=tracked"])
-    t = run_cycle(cfg, "ptp", "fmu", ptp_total_s=c["swing"]["task_time_s"]).summary
-    assert t["completed"] and t["config"]["ptp.far_side"] == "tracked"
-    assert t["placement_error_mm"] < 3.0
-    cart = c["ptp"]["energy_J"]["motors"]
-    tracked = t["energy_J"]["motors"]
-    # after the transport the left motor is the far side: servoed it works, held it only keeps tension
-    assert tracked["left"]["phases"]["3-5"] > 2.0 * cart["left"]["phases"]["3-5"]
-    assert t["energy_J"]["total"] > c["ptp"]["energy_J"]["total"] + 50.0
+def test_every_ptp_baseline_is_reported_with_a_consistent_saving(comparison):
+    out, c = comparison
+    assert set(c["baselines"]) == {"ptp_paper", "ptp_cartesian", "ptp_tracked"}
+    es = c["swing"]["energy_J"]["total"]
+    for name, b in c["baselines"].items():
+        assert b["completed"] and b["description"], name
+        assert b["savings_percent"] == pytest.approx(100 * (b["total_J"] - es) / b["total_J"], abs=0.01)
+    assert c["baselines"]["ptp_paper"]["total_J"] == c["ptp"]["energy_J"]["total"]  # the default
+    report = (out / "report.md").read_text()
+    assert all(f"`{name}`" in report for name in c["baselines"])
+
+
+def test_the_cartesian_ptp_leaves_the_far_side_on_its_tension_current(comparison):
+    """After the transport the left motor is the far side: the paper's PTP servoes it along the inverse
+    kinematics, the Cartesian PTP only keeps its cable taut with the tension current."""
+    out, c = comparison
+    cart = json.loads((out / "ptp_cartesian" / "summary.json").read_text())
+    paper = c["ptp"]
+    assert cart["completed"] and cart["config"]["ptp.variant"] == "cartesian"
+    assert paper["config"]["ptp.variant"] == "paper"
+    assert cart["placement_error_mm"] < 3.0
+    left_cart = sum(cart["energy_J"]["motors"]["left"]["phases"][k] for k in ("3-5", "5-6", "6-7"))
+    left_paper = sum(paper["energy_J"]["motors"]["left"]["phases"][k] for k in ("3-5", "5-6", "6-7"))
+    assert left_paper > 3.0 * left_cart  # servoed it works (≈ 2.9 J), held taut it hardly does (≈ 0.4 J)
 
 
 def test_mass_sweep_reports_a_saving_per_mass(comparison):

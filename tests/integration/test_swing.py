@@ -59,10 +59,27 @@ def test_brakes_replace_standstill_torque_during_the_swing(default_run):
 
 
 def test_energy_meter_agrees_with_the_plant(default_run):
+    """The meter integrates V·I of the image at the scan rate; the plant integrates exactly at its
+    internal step. Together within 0.1 %; per motor within 0.5 % (the right drive's current loop moves
+    within a scan: 0.11 % there); the supply figure likewise against the plant's DC input."""
+    e = default_run.summary["energy_J"]
+    assert e["motors_total"] == pytest.approx(sum(e["truth"].values()), rel=1e-3)
+    for m in ("top", "left", "right"):
+        assert e["motors"][m]["total"] == pytest.approx(e["truth"][m], rel=5e-3)
+        assert e["motors"][m]["supply"]["total"] == pytest.approx(e["truth_supply"][m], rel=5e-3)
+        assert e["motors"][m]["supply"]["total"] >= e["motors"][m]["total"]  # the drive's losses on top
+    assert e["total"] == pytest.approx(e["motors_total"] + e["brakes_total"])
+    assert e["supply_total"] == pytest.approx(e["motors_supply_total"] + e["brakes_total"])
+
+
+def test_terminal_energy_is_the_integral_of_the_traced_voltage_times_current(default_run):
+    tr, period = default_run.trace, default_run.summary["scan_period_s"]
     e = default_run.summary["energy_J"]
     for m in ("top", "left", "right"):
-        assert e["motors"][m]["total"] == pytest.approx(e["truth"][m], rel=0.02, abs=0.05)
-    assert e["total"] == pytest.approx(e["motors_total"] + e["brakes_total"])
+        p = [v * i for v, i in zip(tr.column(f"{m}.voltage"), tr.column(f"{m}.current"), strict=True)]
+        consumed = sum(x for x in p if x > 0) * period
+        assert consumed == pytest.approx(e["motors"][m]["total"], rel=0.01)
+        assert sum(p) * period == pytest.approx(e["motors"][m]["net"], rel=0.01, abs=0.01)
     for m in ("top", "left", "right"):  # the phase split loses nothing
         mot = e["motors"][m]
         assert sum(mot["phases"].values()) + mot["outside_phases"] == pytest.approx(mot["total"], abs=1e-3)

@@ -27,11 +27,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import pytest
+from virtual_cell import tolerant
 
 from fmu.target import FmuTarget
 from plc.app.plant import fmu_target
 from plc.app.run import EXIT_FAULT, EXIT_OK, RunResult, run_cycle
-from plc.config.schema import CellConfig, load_config, load_config_from_tree
+from plc.config.schema import CellConfig, load_config
 from plc.core.faults import FaultCode
 from plc.core.images import MOTORS, SAFE_OUTPUT
 from plc.methods.swing import SwingProgram
@@ -54,6 +55,7 @@ class Case:
     state: str
     kind: str  # expected summary fault kind
     drop_max_mm: float
+    detected_in: tuple[str, ...] = ()  # the states it may be detected in (default: the one injected in)
 
     @property
     def id(self) -> str:
@@ -83,9 +85,11 @@ def _cases() -> list[Case]:
     # the right drive is powered (current or velocity) in every state but the slide
     cases += [Case("drive_fault:right", s, "drive_fault", 10.0) for s in ("lift", "swing", "drop", "clear", "place")]
     # the top carries the box in the air in these states (the slack monitor's taut cables)
-    # what is left of the 50 mm slip after the 30 mm detection, plus the top gear running on (it is
-    # self-locking only at rest) for the brake's engage delay
-    cases += [Case("cable_slack:top", s, "cable_slack", 25.0) for s in ("lift", "swing", "drop")]
+    # what is left of the 50 mm slip after the 30 mm detection, plus the top gear running on for the
+    # brake's engage delay; a slip mid-swing reverses the far cable first, which is what the apex
+    # monitor looks for, so the drop may begin before the slack is seen (detected in "drop")
+    cases += [Case("cable_slack:top", s, "cable_slack", 25.0) for s in ("lift", "drop")]
+    cases += [Case("cable_slack:top", "swing", "cable_slack", 25.0, ("swing", "drop"))]
     # in the slide the box hangs ≈ 20 mm over the ground: a 50 mm slip sets it down with ≈ 30 mm of
     # slack, at the slack threshold, so either the slack monitor or the state timeout catches it
     cases += [Case("cable_slack:top", "slide", "cable_slack|state_timeout", 20.0)]
@@ -180,7 +184,7 @@ def test_fault_detected_safe_held_and_resettable(cfg: CellConfig, target: FmuTar
     assert f is not None, f"{case.id}: no fault (completed={r.summary['completed']})"
     assert f["detected_as"] in case.kind.split("|") and f["code"] == int(FaultCode[f["detected_as"].upper()])
     assert f["kind"] == case.spec.split(":")[0]  # kind names the injected fault
-    assert f["state"] == case.state  # detected in the state it was injected in
+    assert f["state"] in (case.detected_in or (case.state,))  # detected in the state it was injected in
     assert f["injected"] == [case.spec]
     lo, hi = detection_bound_ms(cfg, f["detected_as"])
     assert lo <= f["detected_after_ms"] <= hi, f"detected after {f['detected_after_ms']} ms, bound [{lo}, {hi}]"
@@ -322,7 +326,7 @@ def virtual_clean(cfg: CellConfig) -> RunResult:
 def _virtual_cfg(cfg: CellConfig) -> CellConfig:
     # these tests are about the I/O faults, not the watchdog: a 200 ms sensitivity rides out the
     # shared VM's scheduling tail (the watchdog is tested on its own above)
-    return load_config_from_tree(cfg, {"scan": {"watchdog_overruns": 100}})
+    return tolerant(cfg)
 
 
 @pytest.mark.parametrize("spec,kind", [("stale_can:right", "drive_stale"), ("ads_disconnect", "ads_lost")])

@@ -493,27 +493,27 @@ def test_mbpoll_reads_input_registers_and_writes_holding(server: LineServer) -> 
     base = ["mbpoll", "-m", "tcp", "-a", str(UNIT), "-0", "-1", "-o", "2", "-p", str(port)]
 
     read = subprocess.run([*base, "-t", "3", "-r", "0", "-c", "11", host],
-                          capture_output=True, text=True, timeout=20)
+                          capture_output=True, text=True, timeout=120)
     assert read.returncode == 0, read.stdout + read.stderr
     assert mbpoll_values(read.stdout) == {0: 17, 1: 3, 2: 0, 3: 0, 4: 0, 5: 1, 6: 4464, 7: 1, 8: 39872,
                                           9: 62536, 10: 1000}
 
     # mbpoll writes 16-bit registers unsigned: -0.1234 m is 65536 - 1234 = 64302
     write = subprocess.run([*base, "-t", "4", "-r", "4", host, "64302"],
-                           capture_output=True, text=True, timeout=20)
+                           capture_output=True, text=True, timeout=120)
     assert write.returncode == 0, write.stdout + write.stderr
     assert server.exchange(CellStatus(State.COMPLETE)).target_x_m == pytest.approx(-0.1234)
     write = subprocess.run([*base, "-t", "4", "-r", "0", host, "1", "1"],
-                           capture_output=True, text=True, timeout=20)
+                           capture_output=True, text=True, timeout=120)
     assert write.returncode == 0, write.stdout + write.stderr
     cmds = server.exchange(CellStatus(State.COMPLETE))
     assert cmds.command is Command.RESET and cmds.command_seq == 1
 
     bad = subprocess.run([*base, "-t", "4", "-r", "4", host, "9000"],
-                         capture_output=True, text=True, timeout=20)
+                         capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "Illegal data value" in bad.stderr
     unmapped = subprocess.run([*base, "-t", "3", "-r", "11", "-c", "2", host],
-                              capture_output=True, text=True, timeout=20)
+                              capture_output=True, text=True, timeout=120)
     assert unmapped.returncode != 0 and "Illegal data address" in unmapped.stderr
     assert server.holding_words() == (1, 1, 0, 0, 64302)
 

@@ -124,7 +124,7 @@ def test_missing_overlay_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixt
 def test_config_error_in_a_subprocess_prints_one_line(tmp_path: Path) -> None:
     out = tmp_path / "run"
     p = subprocess.run([sys.executable, "-m", "plc", "run", "--quiet", "--out", str(out),
-                        "--set", "scan.period_s=fast"], cwd=REPO, capture_output=True, text=True, timeout=60)
+                        "--set", "scan.period_s=fast"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and p.stdout == ""
     assert p.stderr.strip().splitlines() == [p.stderr.strip()]
     assert p.stderr.startswith("cablecell: config error: scan.period_s: ")

@@ -12,6 +12,7 @@ import uuid
 
 import can
 import pytest
+from virtual_cell import tolerant
 from waiting import wait_until
 
 from hw.can_log import CanLog, CanLogError, check_can_log_path
@@ -133,12 +134,10 @@ def _ads_port_free() -> bool:
 def test_virtual_cell_run_with_an_asc_can_log(tmp_path):
     """SLOW (≈ 13 s wall clock): a whole cycle on the virtual cell with --can-log can.asc; ASCReader reads
     every frame of both directions back."""
-    from plc.app.run import run_cycle, scan_config_for
-    from plc.config.schema import load_config_from_tree
+    from plc.app.run import run_cycle
 
     assert _ads_port_free(), "ADS port 48898 is taken (another virtual cell or ADS test is running)"
-    # as test_hw_virtual: the protocols are under test here, not the watchdog (the shared VM's scheduling tail)
-    cfg = load_config_from_tree(scan_config_for(load_config(), "virtual"), {"scan": {"watchdog_overruns": 100}})
+    cfg = tolerant(load_config())  # the protocols are under test here, not the watchdogs
     path = tmp_path / "can.asc"
     summary = run_cycle(cfg, "swing", "virtual", out_dir=tmp_path / "run", can_log=path).summary
     assert summary["completed"] and summary["fault"] is None, {k: summary[k] for k in ("fault", "scan", "io")}

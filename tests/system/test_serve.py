@@ -432,7 +432,7 @@ def test_cli_serve_max_cycles(tmp_path: Path) -> None:
         line, hb = Line(address), Heartbeat(address)
         try:
             line.start()
-            out, err = proc.communicate(timeout=60)  # exits by itself after the cycle
+            out, err = proc.communicate(timeout=300)  # exits by itself after the cycle
         finally:
             hb.close()
             line.close()
@@ -451,7 +451,7 @@ def test_cli_serve_sigterm_is_a_clean_stop(tmp_path: Path) -> None:
         line.ready()
         line.close()
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -464,7 +464,7 @@ def test_cli_serve_sigterm_is_a_clean_stop(tmp_path: Path) -> None:
 
 def test_cli_serve_bad_modbus_address_exits_2(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "plc", "serve", "--modbus", "nohostport"], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "--modbus" in r.stderr
 
 

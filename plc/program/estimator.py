@@ -30,6 +30,7 @@ class Estimator:
         self.length0 = [0.0, 0.0, 0.0]
         self.angle0 = [0.0, 0.0, 0.0]
         self.t = 0.0
+        self._started = False  # a first image has been seen (its time step is unknown)
         self.x = self.y = 0.0
         self.vx = self.vy = 0.0
         self.frame = -1
@@ -62,6 +63,11 @@ class Estimator:
 
     def update(self, img: InputImage) -> None:
         released = self.brake[0] and not img.top.brake_engaged
+        # the scan's own time step: a paced scan may come late (its speeds and filters must see the
+        # real step); one on time — always in co-simulation — is exactly one period
+        dt = img.t_s - self.t
+        late = dt > self.period_s + 1e-9 and self._started
+        self._started = True
         self.t = img.t_s
         m = (img.top, img.left, img.right)
         if img.camera_frame != self.frame:
@@ -79,12 +85,13 @@ class Estimator:
                 self.angle0[k] = m[k].angle_rad
             self.calibrated = True
         c = self.geo.cable_m_per_rad
-        a = self._tension_alpha
+        a = min(1.0, dt / TENSION_FILTER_S) if late else self._tension_alpha
+        step = dt if late else self.period_s
         for k in range(3):
             fb = m[k]
             self.length[k] = self.length0[k] - c[k] * (fb.angle_rad - self.angle0[k])
             kt, inertia, c0, per_nm = self._tension_model[k]
-            accel = (fb.speed_rad_s - self.speed[k]) / self.period_s
+            accel = (fb.speed_rad_s - self.speed[k]) / step
             raw = max(0.0, kt * fb.current_A - inertia * accel - c0) * per_nm
             tk = self.tension_N[k] + (raw - self.tension_N[k]) * a
             self.tension_N[k] = tk
@@ -100,7 +107,8 @@ class Estimator:
             if p is not None:
                 self.fk_x, self.fk_y = p
         i_top = img.top.current_A
-        self.top_current_filt += (i_top - self.top_current_filt) * self._current_alpha
+        self.top_current_filt += (i_top - self.top_current_filt) * (
+            min(1.0, dt / self.current_tau_s) if late else self._current_alpha)
         self.top_current_dev = i_top - self.top_current_filt
         if released:
             self.top_release_t_s = img.t_s

@@ -27,6 +27,14 @@ cable:                           # Dyneema SK78, 1 mm [paper]
   ea_N: 40000.0                  # [DESIGN; datasheet as recalled, to verify: SK78 fibre modulus ≈ 110-120 GPa on the ≈ 0.35-0.4 mm² of fibre in a 1 mm braid] axial stiffness E·A; k = EA / unstretched length
   damping_Ns: 150.0              # [assumption] light: c = damping_Ns / length [N·s/m]; ζ = D/(2·sqrt(EA·m·L)) ≈ 10 % on 1 m with 14 kg
   break_load_N: 1950.0           # [paper] "can carry up to 1.95 kN"; logged against peak tensions
+  safety_factor: 5.0             # [assumption: hoisting practice for running ropes, working load = break load / 4-5
+                                 #  (ISO 4308 M-groups; synthetic lifting slings use 7)] working load 390 N: the
+                                 #  tension limit (limits.tension_max_N: auto) and the rating (plc/control/rating.py)
+
+rating:                          # how the rated payload follows from the parts (plc/control/rating.py, `cablecell check`)
+  brake_safety_factor: 1.5       # [assumption: hoist practice, holding torque >= 1.5-2 x the static load torque] a
+                                 #  brake must hold the static load at every pose it may hold it (Hold, a fault)
+  apex_margin_m: 0.0             # [m] the predicted apex must land this far beyond the drop point
 
 contact:                         # penalty contact of the box with ground and neighbour
   stiffness_N_m: 2.0e6           # [assumption] stiff enough for < 0.1 mm static sink at 30 kg
@@ -57,6 +65,7 @@ motors:
     friction_load_ratio_static: 0.27  # [assumption] μs/μk = 1.5 (lubricated gear mesh, breakaway). Not back-driven below τc/((1-μs)·g·r/n) = 44 kg hanging from the top cable alone; 100 kg (0.59 N·m) back-drives it: the normally-on brake holds whenever the drive is off
     friction_viscous_Nms: 0.0    # [fitted, at its lower bound 0: the two speeds in the fitted phases cannot tell it from the drag]
     current_max_A: 7.5           # [datasheet as recalled, to verify] AX5203 peak output current per channel (rated 3 A rms, motor I0 2.95 A, I0max ≈ 5 × I0)
+    current_continuous_A: 2.95   # [datasheet AM8032-wEyz] I0 2.95 A rms standstill current (the AX5203 channel's rated 3 A is above it)
     voltage_max_V: 650.0         # [derived] space-vector PWM on the 565 V DC link: line-line peak ≤ V_dc, i.e. kT·ω ≤ √(3/2)·565 ≈ 692 V, less ≈ 6 % modulation margin (6000 rpm needs 504 V)
     speed_max_rad_s: 628.0       # [datasheet AM8032-wEyz] rated speed 6000 rpm at 400 V
     speed_kp_A_s: 0.05           # [assumption] drive speed loop, ~350 rad/s bandwidth on the rotor inertia
@@ -82,6 +91,7 @@ motors:
     friction_load_ratio_static: 0.45  # [assumption] μs/μk = 1.5
     friction_viscous_Nms: 1.0e-7 # [fitted, bounds 0-2e-6]
     current_max_A: 15.0          # [assumption] VESC motor current limit configured for this motor (≈ 1.5 × its rated ≈ 10 A)
+    current_continuous_A: 9.8    # [estimate, no datasheet] torque current at the rated 188 W near 80 % of the no-load speed: 188 W / 1257 rad/s = 0.15 N·m / kT 0.0153
     voltage_max_V: 24.0          # [DESIGN] 24 V supply: kT·ω ≤ 24 V in the V·I = P convention (15,000 rpm unloaded)
     speed_max_rad_s: 1571.0      # [DESIGN] 15,000 rpm
     speed_kp_A_s: 0.08           # [assumption] VESC speed PID
@@ -107,6 +117,7 @@ motors:
     friction_load_ratio_static: 0.45
     friction_viscous_Nms: 1.0e-7
     current_max_A: 15.0
+    current_continuous_A: 9.8
     voltage_max_V: 24.0
     speed_max_rad_s: 1571.0
     speed_kp_A_s: 0.08

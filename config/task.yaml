@@ -6,8 +6,13 @@ payload:
   y0: 0.10            # [m] resting on the ground (box height 0.2)
 
 task:
-  target_x: 0.20      # [m] final centre, touching the neighbour's right face [DESIGN]
-  lift_height: 0.50   # [m] h_d: centre height at which the swing starts [DESIGN]
+  target_x: auto      # [m] final centre; auto: touching the neighbour's right face (0.20 here) [DESIGN]; an
+                      #   explicit value is accepted only within 1 mm of that (the placement comes from contact)
+  lift_height: 0.50   # [m] h_d: centre height at which the swing starts [DESIGN]; auto: the lowest h_d whose
+                      #   swing about the braked top pulley clears the neighbour by neighbour_clearance_m
+  neighbour_clearance_m: 0.05  # [m] box bottom above the neighbour where the swing passes it, the cable's stretch
+                      #   under the pendulum's tension included [assumption: h_d tolerance 3 mm + camera 1 mm +
+                      #   the release's elastic bounce ≈ 10 mm, twice, + the neighbour's own placement]
   timeout_s: 30.0     # [s] the whole cycle; beyond it the run is a fault
 
 scan:
@@ -29,6 +34,8 @@ controller:
   drop_payout_factor: 3.0    # brake again once the right cable pays out this much faster than a straight descent needs
   drop_payout_margin_m_s: 0.02  # [m/s] ... plus this (the encoder speed's noise at a standstill)
   drop_offset_m: 0.06         # [m] drop x = target_x + this: lands clear of the neighbour
+  drop_walk_m: 0.06           # [m] ... or the detected apex x less this, whichever is further out: a swing that
+                              #   turns far beyond (a start far out) is not let swing back that far in the band
   impact_current_A: 0.025     # [A] monitor 4/7: top current step (vs its filtered value) that means impact
   impact_filter_s: 0.10       # [s] time constant of that filter
   clearance_m: 0.020          # [m] monitor 5: box bottom above the ground by this, plus the slide's arc
@@ -37,6 +44,11 @@ controller:
   contact_speed_m_s: 0.01     # [m/s] ... below this speed
   place_speed_m_s: 0.05       # [m/s] final descent along the neighbour
   ground_margin_m: 0.004      # [m] ground contact expected when the box bottom is within this
+  assumed_mass_kg: auto       # [kg] what the controller believes the payload weighs (auto: payload.mass); the
+                              #   plant gets payload.mass. The rating check judges this mass before anything moves
+  reference_mass_kg: 14.0     # [kg] the payload the load-proportional values (impact_current_A) were set for [paper]
+  mass_estimate_tolerance: 0.10  # the lift-off estimate replaces assumed_mass_kg when it differs by more than this
+                              #   (relative): the estimate's own scatter is ≈ 2 % (friction model, cable bounce)
 
 monitors:                     # thresholds of the task monitors (1)-(7) and the PTP's arrivals
   lift_height_tolerance_m: 0.003  # [m] (2) fires this close below h_d: camera quantisation (1 mm) + cable stretch
@@ -57,6 +69,8 @@ monitors:                     # thresholds of the task monitors (1)-(7) and the 
   fk_agree_m: 0.02            # [m] encoder forward kinematics is used while it agrees with the camera this well
   expected_state_s: 2.0       # [s] expected duration of a state without a profile (state timeout basis)
   expected_done_s: 0.2        # [s] ... of Done: the brakes engage in ≈ 20 ms
+  liftoff_settle_s: 0.3       # [s] mass estimate: starts this long after the box hangs free (the cables' bounce decays)
+  liftoff_window_s: 0.4       # [s] ... averages the top cable's estimated tension over this long, the lift cruising
 
 ptp:
   accel_fraction: 0.25        # fraction of each segment's time spent accelerating (and decelerating)
@@ -71,7 +85,7 @@ ptp:
 limits:                       # fault monitors (issue: faults and safety)
   camera_stale_s: 0.050       # [s] no new camera frame for this long
   drive_stale_s: 0.020        # [s] drive telemetry older than this
-  tension_max_N: 600.0        # [N] estimated cable tension limit
+  tension_max_N: auto         # [N] estimated cable tension limit; auto: cable.break_load_N / cable.safety_factor
   slack_m: 0.030              # [m] |encoder cable length − camera distance| where tension is needed (the drop's bounces reach 22 mm)
   slack_hold_s: 0.050         # [s] ... for this long
   state_timeout_factor: 3.0   # a state lasting longer than this × its expected duration is a fault

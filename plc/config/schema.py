@@ -8,6 +8,7 @@ Every error names its dotted key.
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -18,7 +19,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 DEFAULT_FILES = ("robot.yaml", "task.yaml", "line.yaml", "cell.yaml")
 
-CONTACT_TOLERANCE_M = 0.005  # task.target_x may differ this much from the neighbour-contact position
+CONTACT_TOLERANCE_M = 0.001  # task.target_x may differ this much from the neighbour-contact position
+CLEARANCE_DEFAULT_M = 0.05  # task.neighbour_clearance_m when not given
+AUTO = "auto"  # a key computed from the rest of the config (task.target_x, task.lift_height, ...)
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 Vec2 = tuple[float, float]
@@ -60,6 +63,12 @@ class Cable(_Frozen):
     ea_N: Pos
     damping_Ns: NonNeg
     break_load_N: Pos
+    safety_factor: Annotated[float, Field(ge=1)] = 5.0  # working load limit = break_load_N / this
+
+    @property
+    def working_load_N(self) -> float:
+        """The highest tension the cable is rated for in service."""
+        return self.break_load_N / self.safety_factor
 
 
 class Contact(_Frozen):
@@ -80,7 +89,8 @@ class Motor(_Frozen):
     friction_load_ratio: NonNeg  # sliding
     friction_load_ratio_static: NonNeg  # at rest (stiction)
     friction_viscous_Nms: NonNeg
-    current_max_A: Pos
+    current_max_A: Pos  # peak: the drive's limit, at every instant
+    current_continuous_A: Pos  # continuous: motor and drive, over the cycle's rms
     voltage_max_V: Pos
     speed_max_rad_s: Pos
     speed_kp_A_s: NonNeg
@@ -98,6 +108,9 @@ class Motor(_Frozen):
 
     @model_validator(mode="after")
     def _stiction_not_below_sliding(self) -> Motor:
+        if self.current_continuous_A > self.current_max_A:
+            raise ValueError(f"current_continuous_A ({self.current_continuous_A}) must not exceed current_max_A "
+                             f"({self.current_max_A})")
         if self.friction_load_ratio_static < self.friction_load_ratio:
             raise ValueError(f"friction_load_ratio_static ({self.friction_load_ratio_static}) must not be below "
                              f"friction_load_ratio ({self.friction_load_ratio})")
@@ -133,9 +146,17 @@ class Payload(_Frozen):
 
 
 class Task(_Frozen):
-    target_x: float
-    lift_height: Pos
+    target_x: float  # `auto` in YAML: touching the neighbour's right face (resolved at validation)
+    lift_height: Pos  # h_d; `auto`: the neighbour cleared by neighbour_clearance_m at the arc's bottom
     timeout_s: Pos
+    neighbour_clearance_m: NonNeg = CLEARANCE_DEFAULT_M  # box bottom above the neighbour's top where the swing passes it
+
+
+class Rating(_Frozen):
+    """How the cell's rated payload is worked out from its parts (plc/control/rating.py)."""
+
+    brake_safety_factor: Annotated[float, Field(ge=1)] = 1.5  # holding torque / the static load it holds
+    apex_margin_m: NonNeg = 0.0  # the predicted apex must land this far beyond the drop point
 
 
 class Scan(_Frozen):
@@ -158,6 +179,8 @@ class Controller(_Frozen):
     brake_min_dwell_s: Pos
     slack_brake_m: Pos
     drop_offset_m: float
+    drop_walk_m: NonNeg = 0.06  # the drop point is at least the detected apex less this: a swing that turns far
+    #   beyond target_x + drop_offset_m is not let swing back that far in the band
     impact_current_A: Pos
     impact_filter_s: Pos
     clearance_m: Pos
@@ -166,6 +189,14 @@ class Controller(_Frozen):
     contact_speed_m_s: Pos
     place_speed_m_s: Pos
     ground_margin_m: Pos
+    # what the controller believes the payload weighs (`auto`/null: payload.mass, resolved at validation);
+    # the plant always gets payload.mass
+    assumed_mass_kg: Annotated[float, Field(gt=0)]
+    # the mass the load-proportional values above (impact_current_A) were set for; they scale by
+    # mass / reference_mass_kg
+    reference_mass_kg: Pos = 14.0
+    mass_estimate_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.10  # a lift-off estimate this far
+    #   (relative) from assumed_mass_kg replaces it; nearer, the assumed mass stays
 
 
 class Monitors(_Frozen):
@@ -188,6 +219,8 @@ class Monitors(_Frozen):
     fk_agree_m: Pos
     expected_state_s: Pos
     expected_done_s: Pos
+    liftoff_settle_s: NonNeg = 0.3  # [s] the lift-off mass estimate starts this long after the box hangs free
+    liftoff_window_s: Pos = 0.4  # [s] ... and averages over this long
 
 
 class Ptp(_Frozen):
@@ -204,7 +237,7 @@ class Ptp(_Frozen):
 class Limits(_Frozen):
     camera_stale_s: Pos
     drive_stale_s: Pos
-    tension_max_N: Pos
+    tension_max_N: Pos  # `auto`: cable.break_load_N / cable.safety_factor; an explicit value may not exceed that
     slack_m: Pos
     slack_hold_s: NonNeg
     state_timeout_factor: Annotated[float, Field(gt=1)]
@@ -322,7 +355,16 @@ class CellConfig(_Frozen):
     ptp: Ptp
     limits: Limits
     line: Line
+    rating: Rating = Rating()
     cell: CellIo = CellIo()  # real-cell I/O map (config/cell.yaml)
+    # the dotted keys that were `auto` (or null) and were computed: a copy with an overlay
+    # (load_config_from_tree) computes them again
+    auto_keys: tuple[str, ...] = Field(default=(), exclude=True, repr=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _resolve_auto(cls, data: Any) -> Any:
+        return resolve_auto(data) if isinstance(data, dict) else data
 
     @model_validator(mode="after")
     def _scenario_is_consistent(self) -> CellConfig:
@@ -340,12 +382,18 @@ class CellConfig(_Frozen):
             raise _Keyed("payload.x0", "the box would start inside the previously placed box")
         # the swing method gets its precision from contact: the target is the place touching the
         # neighbour's right face (the PTP baseline goes there by tracking)
-        contact_x = nb.centre_m[0] + (self.box.width_m + nb.width_m) / 2
-        if abs(self.task.target_x - contact_x) > CONTACT_TOLERANCE_M:
+        contact_x = contact_target_x(nb.centre_m[0], nb.width_m, self.box.width_m)
+        if abs(self.task.target_x - contact_x) > CONTACT_TOLERANCE_M + 1e-12:
             raise _Keyed("task.target_x", f"{self.task.target_x} m: the box is placed touching the neighbour's "
                          f"right face, at x = {contact_x:.4f} m (± {CONTACT_TOLERANCE_M * 1000:g} mm)")
         if not self.lift_clearance_ok():
-            raise _Keyed("task.lift_height", "the box would not clear the neighbour box at this height")
+            need = self.task.neighbour_clearance_m
+            raise _Keyed("task.lift_height", f"{self.task.lift_height} m: the swing would pass the neighbour box with "
+                         f"less than task.neighbour_clearance_m = {need:g} m below the box (`auto` computes h_d)")
+        if self.limits.tension_max_N > self.cable.working_load_N * (1 + 1e-9):
+            raise _Keyed("limits.tension_max_N", f"{self.limits.tension_max_N:g} N is above the cable's working load "
+                         f"{self.cable.working_load_N:.0f} N (cable.break_load_N / cable.safety_factor); "
+                         "`auto` takes that")
         if self.plant.step_s > self.scan.period_s:
             raise _Keyed("plant.step_s", "must not exceed scan.period_s")
         ratio = self.scan.period_s / self.plant.step_s
@@ -354,11 +402,26 @@ class CellConfig(_Frozen):
         return self
 
     def lift_clearance_ok(self) -> bool:
-        top = self.geometry.pulley_top_m
-        radius = ((self.payload.x0 - top[0]) ** 2 + (self.task.lift_height - top[1]) ** 2) ** 0.5
-        lowest_centre = top[1] - radius
-        neighbour_top = self.neighbour.centre_m[1] + self.neighbour.height_m / 2
-        return lowest_centre - self.box.height_m / 2 > neighbour_top + 0.02
+        """The swing's arc clears the neighbour by task.neighbour_clearance_m (the box's bottom over
+        the neighbour's top, the cable's stretch at the arc's bottom included)."""
+        return self.swing_clearance_m() >= self.task.neighbour_clearance_m - 1e-9
+
+    def swing_clearance_m(self) -> float:
+        """Box bottom above the neighbour's top where the swing's arc passes over it [m]."""
+        nb, box, top = self.neighbour, self.box, self.geometry.pulley_top_m
+        return swing_clearance(top, self.payload.x0, self.task.lift_height, box.width_m, box.height_m,
+                               nb.centre_m, nb.width_m, nb.height_m, 1.0 / self.cable.ea_N,
+                               self.controller.assumed_mass_kg * self.plant.gravity_m_s2)
+
+    @property
+    def contact_x(self) -> float:
+        """Where the box touches the neighbour's right face: the target."""
+        return contact_target_x(self.neighbour.centre_m[0], self.neighbour.width_m, self.box.width_m)
+
+    @property
+    def load_scale(self) -> float:
+        """The assumed payload over the reference mass the load-proportional controller values are for."""
+        return self.controller.assumed_mass_kg / self.controller.reference_mass_kg
 
 
 class _Keyed(ValueError):
@@ -445,9 +508,143 @@ def load_config(
     return validate(tree)
 
 
+def source_tree(cfg: CellConfig) -> dict:
+    """The config as a plain tree with its computed keys back at `auto` (what it was loaded from)."""
+    tree = cfg.model_dump(mode="python")
+    for key in cfg.auto_keys:
+        *path, leaf = key.split(".")
+        node = tree
+        for part in path:
+            node = node[part]
+        node[leaf] = AUTO
+    return tree
+
+
 def load_config_from_tree(cfg: CellConfig, overlay: dict) -> CellConfig:
-    """A validated copy of `cfg` with `overlay` merged in (e.g. a sweep's payload mass)."""
-    return validate(_merge(cfg.model_dump(mode="python"), overlay))
+    """A validated copy of `cfg` with `overlay` merged in (e.g. a sweep's payload mass); the keys that
+    were `auto` are computed again unless the overlay sets them."""
+    return validate(_merge(source_tree(cfg), overlay))
+
+
+# -- computed keys -----------------------------------------------------------------------------------
+def contact_target_x(nb_x: float, nb_width: float, box_width: float) -> float:
+    """The box centre x touching the neighbour's right face."""
+    return nb_x + (box_width + nb_width) / 2
+
+
+def pendulum_tension_factor(cos_theta0: float) -> float:
+    """Cable tension at the bottom of a pendulum released from rest at angle θ0 from the vertical, per
+    m·g: 3 − 2·cos θ0."""
+    return 3.0 - 2.0 * cos_theta0
+
+
+def swing_clearance(top: Vec2, x0: float, h_d: float, box_w: float, box_h: float, nb_c: Vec2, nb_w: float,
+                    nb_h: float, stretch_per_N: float = 0.0, weight_N: float = 0.0) -> float:
+    """Box bottom above the neighbour's top along the swing's arc about the braked top pulley, at its lowest
+    over the neighbour (x = the pulley's x when the pulley is above the neighbour, else the nearest edge of
+    the overlap). The radius is the cable from the top pulley to (x0, h_d), stretched at the bottom by the
+    pendulum's tension W·(3 − 2·cos θ0) times `stretch_per_N` (1/EA) per metre."""
+    r0 = math.hypot(x0 - top[0], h_d - top[1])
+    radius = r0 * (1.0 + stretch_per_N * weight_N * pendulum_tension_factor((top[1] - h_d) / r0))
+    half = (box_w + nb_w) / 2
+    x = min(max(top[0], nb_c[0] - half), nb_c[0] + half)
+    dx = x - top[0]
+    if dx * dx >= radius * radius:
+        return math.inf
+    centre_y = top[1] - math.sqrt(radius * radius - dx * dx)
+    return centre_y - box_h / 2 - (nb_c[1] + nb_h / 2)
+
+
+def auto_lift_height(top: Vec2, x0: float, box_h: float, nb_c: Vec2, nb_h: float, clearance: float,
+                     stretch_per_N: float = 0.0, weight_N: float = 0.0) -> float:
+    """h_d for `task.lift_height: auto`: the swing about the braked top pulley passes x = the pulley's x
+    with the box's bottom `clearance` above the neighbour's top:
+
+        R = (y_top − (y_nb + h_nb/2) − clearance − h_box/2) / (1 + W·(3 − 2·cos θ0)/EA),
+        h_d = y_top − √(R² − (x0 − x_top)²),   cos θ0 = (y_top − h_d)/R
+
+    (the stretch's θ0 from a fixed-point iteration; it converges in a few steps, the stretch being
+    small)."""
+    reach = top[1] - (nb_c[1] + nb_h / 2) - clearance - box_h / 2
+    dx = x0 - top[0]
+    radius = reach
+    for _ in range(6):
+        if radius <= abs(dx):
+            raise ValueError(f"no lift height clears the neighbour by {clearance:g} m from x0 = {x0:g} m: the top "
+                             "pulley is too low")
+        cos_theta0 = math.sqrt(radius * radius - dx * dx) / radius
+        radius = reach / (1.0 + stretch_per_N * weight_N * pendulum_tension_factor(cos_theta0))
+    if radius <= abs(dx):
+        raise ValueError(f"no lift height clears the neighbour by {clearance:g} m from x0 = {x0:g} m: the top "
+                         "pulley is too low")
+    return top[1] - math.sqrt(radius * radius - dx * dx)
+
+
+def resolve_auto(data: dict) -> dict:
+    """Compute the `auto` keys of a raw config tree (controller.assumed_mass_kg, task.target_x,
+    task.lift_height, limits.tension_max_N). Inputs that are themselves invalid leave a placeholder;
+    their own error is the one reported."""
+    data = dict(data)
+    auto: list[str] = []
+
+    def section(name: str) -> dict | None:
+        node = data.get(name)
+        if not isinstance(node, dict):
+            return None
+        node = dict(node)
+        data[name] = node
+        return node
+
+    def num(path: str) -> float:
+        node: Any = data
+        for part in path.split("."):
+            node = node[part]
+        if isinstance(node, bool) or not isinstance(node, int | float):
+            raise TypeError(path)
+        return float(node)
+
+    def vec(path: str) -> tuple[float, float]:
+        node: Any = data
+        for part in path.split("."):
+            node = node[part]
+        return float(node[0]), float(node[1])
+
+    controller, task, limits = section("controller"), section("task"), section("limits")
+    if controller is not None and controller.get("assumed_mass_kg", AUTO) in (AUTO, None):
+        auto.append("controller.assumed_mass_kg")
+        try:
+            controller["assumed_mass_kg"] = num("payload.mass")
+        except (KeyError, TypeError, IndexError, ValueError):
+            controller["assumed_mass_kg"] = 1.0  # payload.mass reports its own error
+    if task is not None and task.get("target_x", AUTO) == AUTO:
+        auto.append("task.target_x")
+        try:
+            task["target_x"] = contact_target_x(vec("neighbour.centre_m")[0],
+                                                num("neighbour.width_m"), num("box.width_m"))
+        except (KeyError, TypeError, IndexError, ValueError):
+            task["target_x"] = 0.0
+    if task is not None and task.get("lift_height") == AUTO:
+        auto.append("task.lift_height")
+        try:
+            weight = num("controller.assumed_mass_kg") * num("plant.gravity_m_s2")
+            task["lift_height"] = auto_lift_height(vec("geometry.pulley_top_m"), num("payload.x0"),
+                                                   num("box.height_m"), vec("neighbour.centre_m"),
+                                                   num("neighbour.height_m"),
+                                                   float(task.get("neighbour_clearance_m", CLEARANCE_DEFAULT_M)),
+                                                   1.0 / num("cable.ea_N"), weight)
+        except ValueError as exc:
+            raise _Keyed("task.lift_height", str(exc)) from None
+        except (KeyError, TypeError, IndexError):
+            task["lift_height"] = 1.0
+    if limits is not None and limits.get("tension_max_N") == AUTO:
+        auto.append("limits.tension_max_N")
+        try:
+            cable = data["cable"]
+            limits["tension_max_N"] = num("cable.break_load_N") / float(cable.get("safety_factor", 5.0))
+        except (KeyError, TypeError, IndexError, ValueError, ZeroDivisionError):
+            limits["tension_max_N"] = 1.0
+    data["auto_keys"] = tuple(auto)
+    return data
 
 
 def validate(tree: dict) -> CellConfig:

@@ -21,6 +21,8 @@ class FaultCode(IntEnum):
     CAN_LOST = 11         # CAN bus error
     LINE_HEARTBEAT = 12   # line PLC heartbeat stale (→ Held, not a cell fault)
     TASK_TIMEOUT = 13     # the whole cycle exceeded task.timeout_s
+    INFEASIBLE_TASK = 14  # a refused Start: the config check finds the task beyond the cell (plc.control.feasibility)
+    OVERLOAD = 16         # the mass estimated at lift-off exceeds the cell's rating; the box was set back down
     PLANT = 20            # the plant FMU refused a step or failed
 
 

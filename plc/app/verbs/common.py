@@ -9,7 +9,8 @@ from pathlib import Path
 from plc.app.exits import EXIT_CONFIG
 from plc.config.schema import CellConfig, ConfigError, load_config
 
-EXIT_CODES = "exit status: 0 completed, 1 not completed or the target unreachable, 2 bad config or arguments, 3 fault"
+EXIT_CODES = ("exit status: 0 completed, 1 not completed or the target unreachable, 2 bad config or arguments or an "
+              "infeasible task (cablecell check; nothing moved), 3 fault")
 
 
 def add_config_args(p: argparse.ArgumentParser) -> None:
@@ -42,3 +43,16 @@ def config_from_args(args: argparse.Namespace) -> CellConfig | None:
 def config_or_exit(args: argparse.Namespace) -> CellConfig | int:
     cfg = config_from_args(args)
     return EXIT_CONFIG if cfg is None else cfg
+
+
+def feasible_or_exit(cfg: CellConfig, methods: tuple[str, ...]) -> int | None:
+    """None when every method can do the task; else EXIT_CONFIG after one line saying why (before anything
+    moves: never a fault mid-run)."""
+    from plc.control.feasibility import check_task
+
+    for method in methods:
+        f = check_task(cfg, method)
+        if not f.feasible:
+            print(f"cablecell: infeasible task: {f.reason}", file=sys.stderr)
+            return EXIT_CONFIG
+    return None

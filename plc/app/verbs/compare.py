@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from plc.app.verbs import Verb
-from plc.app.verbs.common import add_config_args, config_or_exit
+from plc.app.verbs.common import add_config_args, config_or_exit, feasible_or_exit
 
 
 def _args(p: argparse.ArgumentParser) -> None:
@@ -21,6 +21,9 @@ def _run(args: argparse.Namespace) -> int:
     cfg = config_or_exit(args)
     if isinstance(cfg, int):
         return cfg
+    refused = feasible_or_exit(cfg, ("swing", "ptp"))
+    if refused is not None:
+        return refused
     from plc.app.run import compare_command
 
     return compare_command(cfg, args)

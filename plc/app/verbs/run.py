@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from plc.app.verbs import Verb
-from plc.app.verbs.common import EXIT_CODES, add_config_args, can_log_path, config_or_exit
+from plc.app.verbs.common import EXIT_CODES, add_config_args, can_log_path, config_or_exit, feasible_or_exit
 
 
 def _args(p: argparse.ArgumentParser) -> None:
@@ -26,6 +26,11 @@ def _run(args: argparse.Namespace) -> int:
     cfg = config_or_exit(args)
     if isinstance(cfg, int):
         return cfg
+    # the PTP takes its time from a swing reference run unless ptp.total_time_s is set: the swing must be possible
+    swing_ref = args.controller == "ptp" and cfg.ptp.total_time_s is None
+    refused = feasible_or_exit(cfg, (args.controller, "swing") if swing_ref else (args.controller,))
+    if refused is not None:
+        return refused
     from plc.app.run import run_command
 
     return run_command(cfg, args)

@@ -1,0 +1,233 @@
+"""The cell's rated payload from its parts, and the swing's apex: pure maths on the config, no I/O.
+
+Rating. At each of the task's worst poses the cables that carry the box share its weight by the
+statics of the two cables (or, at the swing's bottom, the top cable alone carries the pendulum's
+dynamic tension m·g·(3 − 2·cos θ0)); every part then bounds the mass linearly:
+
+- cable: tension ≤ the working load, cable.break_load_N / cable.safety_factor;
+- drive, continuous: a driven cable's tension T needs the motor current
+  I = (τ_c + T·(r/G)·(1 + μ)) / k_T (Coulomb drag + the load-dependent gear friction of the plant
+  model, docs/energy_model.md §3); the sustained driven poses (the lift, the clearance and the place)
+  count as continuous duty: I ≤ current_continuous_A;
+- drive, peak: the same poses with the profile's acceleration, m·(g + a) on the cable plus the rotor's
+  own J·a·G/r: I ≤ current_max_A;
+- brake: a brake that may hold the static load at a pose (Hold, a fault, the swing's braked cables)
+  holds T·r/G ≤ brake_holding_torque_Nm / rating.brake_safety_factor (the gear's static friction,
+  which helps, is not counted).
+
+The rated payload is the smallest of these bounds; `Rating.limiting` names the part and the pose.
+
+Apex (the swing, paper §3: the box swings on the braked top cable, the near side unpowered, the far
+side reeling in with a small current). Energy along the arc about the top pulley P of radius
+R = |(x0, h_d) − P|, in two halves split at the arc's bottom B:
+
+    fall (start → B): (m + m_r·c_B²)·v_B²/2 = m·g·(h_d − y_B) + F_far·ΔL_far,1 − F_drag·ΔL_near,1
+    rise (B → apex):  m·g·(y_a − y_B)       = m·v_B²/2      + F_far·ΔL_far,2 − F_drag·ΔL_near,2
+
+with the near drum's reflected mass m_r = J·(G/r)², coupled to the box while its cable pays out
+faster and faster (c_B = the cable's payout per unit box speed at B) and left behind after B (its
+kinetic energy is lost to the box); F_drag = τ_c·G/r its Coulomb drag at the cable; F_far =
+(k_T·I_swing − τ_c)·(G/r)/(1 + μ) the far side's reel-in force; ΔL the cable length changes. The apex
+lies on the circle at height y_a: x_a = x_P + √(R² − (y_P − y_a)²).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from plc.config.schema import CellConfig, Motor
+from plc.control.kinematics import LEFT, RIGHT, TOP, Geometry
+
+NAMES = ("top", "left", "right")
+
+
+@dataclass(frozen=True)
+class Bound:
+    """One part's bound on the payload at one pose."""
+
+    part: str  # e.g. "left drive (continuous)"
+    pose: str  # e.g. "lift (-0.30, 0.50)"
+    max_kg: float
+    detail: str  # what the part carries there, and its limit
+
+    def line(self) -> str:
+        return f"{self.part} at {self.pose}: {self.max_kg:.1f} kg ({self.detail})"
+
+
+@dataclass(frozen=True)
+class Rating:
+    rated_kg: float
+    limiting: Bound
+    bounds: tuple[Bound, ...]
+
+    def summary(self) -> str:
+        return f"rated payload {self.rated_kg:.1f} kg, limited by the {self.limiting.line()}"
+
+
+@dataclass(frozen=True)
+class Pose:
+    name: str
+    x: float
+    y: float
+    cables: tuple[int, ...]  # the cables carrying the box
+    driven: tuple[int, ...]  # the cables driven there for seconds (continuous duty and peak)
+    braked: tuple[int, ...]  # the cables whose brakes may hold the static load there
+    dynamic_factor: float = 1.0  # tension per static tension (the pendulum's bottom)
+
+    def label(self) -> str:
+        return f"{self.name} ({self.x:+.2f}, {self.y:.2f})"
+
+
+def tensions_per_kg(geo: Geometry, x: float, y: float, cables: tuple[int, ...], accel_y: float, g: float
+                    ) -> dict[int, float]:
+    """Cable tensions [N per kg of payload] holding the box still at (x, y) against g + accel_y (two cables:
+    the statics T_a·u_a + T_b·u_b = (0, g + a); one: along the cable)."""
+    w = g + accel_y
+    if len(cables) == 1:
+        ux, uy, _ = geo.unit(cables[0], x, y)
+        return {cables[0]: w / max(uy, 1e-6)}
+    a, b = cables
+    ax, ay, _ = geo.unit(a, x, y)
+    bx, by, _ = geo.unit(b, x, y)
+    det = ax * by - bx * ay
+    if abs(det) < 1e-9:
+        raise ValueError(f"cables {NAMES[a]} and {NAMES[b]} are parallel at ({x:.3f}, {y:.3f})")
+    ta = (0.0 * by - bx * w) / det
+    tb = (ax * w - ay * 0.0) / det
+    if ta < 0 or tb < 0:  # outside the pair's span: the other cable carries it alone
+        k = a if ta >= tb else b
+        return tensions_per_kg(geo, x, y, (k,), accel_y, g)
+    return {a: ta, b: tb}
+
+
+def drive_current(m: Motor, tension_N: float, accel_m_s2: float = 0.0) -> float:
+    """Motor current [A] that reels in against `tension_N` at the cable (gear friction of the plant
+    model), accelerating the rotor with the cable at accel_m_s2."""
+    per_nm = m.cable_m_per_rad
+    torque = (m.friction_coulomb_Nm + tension_N * per_nm * (1.0 + m.friction_load_ratio)
+              + m.inertia_kgm2 * accel_m_s2 / per_nm)
+    return torque / m.torque_constant_Nm_A
+
+
+def _motor(cfg: CellConfig, k: int) -> Motor:
+    return (cfg.motors.top, cfg.motors.left, cfg.motors.right)[k]
+
+
+def poses(cfg: CellConfig, apex_x: float | None = None) -> list[Pose]:
+    """The task's worst static and dynamic poses."""
+    geo = Geometry.from_config(cfg)
+    x0, y0, h = cfg.payload.x0, cfg.payload.y0, cfg.task.lift_height
+    near = geo.side_in_half_plane(x0)
+    half_h = cfg.box.height_m / 2
+    xt, yt = geo.pulleys[TOP]
+    radius = math.hypot(x0 - xt, h - yt)
+    cos0 = (yt - h) / radius
+    x_drop = cfg.task.target_x + cfg.controller.drop_offset_m
+    xa = apex_x if apex_x is not None else x_drop
+    clear_y = half_h + cfg.controller.clearance_m
+    far = RIGHT if near == LEFT else LEFT
+    return [
+        Pose("start", x0, y0, (TOP, near), (TOP, near), (TOP, near)),
+        Pose("lift", x0, h, (TOP, near), (TOP, near), (TOP, near)),
+        Pose("swing bottom", xt, yt - radius, (TOP,), (), (TOP,), 3.0 - 2.0 * cos0),
+        Pose("apex", xa, h, (TOP, far), (), (TOP, far)),
+        Pose("drop", x_drop, clear_y, (TOP, far), (TOP,), (TOP, far)),
+        Pose("place", cfg.task.target_x, clear_y, (TOP, far), (TOP, far), (TOP, far)),
+    ]
+
+
+def rate(cfg: CellConfig, apex_x: float | None = None) -> Rating:
+    """The rated payload of the cell for its task, and every bound."""
+    geo = Geometry.from_config(cfg)
+    g = cfg.plant.gravity_m_s2
+    accel = cfg.controller.accel_m_s2
+    wll = cfg.cable.working_load_N
+    sf_brake = cfg.rating.brake_safety_factor
+    bounds: list[Bound] = []
+    for pose in poses(cfg, apex_x):
+        static = tensions_per_kg(geo, pose.x, pose.y, pose.cables, 0.0, g)
+        for k, t in static.items():
+            t_dyn = t * pose.dynamic_factor
+            bounds.append(Bound("cable", pose.label(), wll / t_dyn,
+                                f"{NAMES[k]} {t_dyn / g:.3f}·m·g, working load {wll:.0f} N"))
+        accelerating = tensions_per_kg(geo, pose.x, pose.y, pose.cables, accel, g)
+        for k in pose.driven:
+            m = _motor(cfg, k)
+            base = drive_current(m, 0.0)
+            per_kg = drive_current(m, static[k]) - base
+            bounds.append(Bound(f"{NAMES[k]} drive (continuous)", pose.label(),
+                                (m.current_continuous_A - base) / per_kg,
+                                f"{static[k] / g:.3f}·m·g on its cable, {per_kg:.4f} A/kg + {base:.3f} A, "
+                                f"continuous {m.current_continuous_A:g} A"))
+            base_pk = drive_current(m, 0.0, accel)
+            per_kg_pk = drive_current(m, accelerating[k]) - drive_current(m, 0.0)
+            bounds.append(Bound(f"{NAMES[k]} drive (peak)", pose.label(), (m.current_max_A - base_pk) / per_kg_pk,
+                                f"accelerating at {accel:g} m/s², {per_kg_pk:.4f} A/kg + {base_pk:.3f} A, "
+                                f"peak {m.current_max_A:g} A"))
+        for k in pose.braked:
+            m = _motor(cfg, k)
+            t = static[k] * pose.dynamic_factor
+            holds_N = m.brake_holding_torque_Nm / m.cable_m_per_rad / sf_brake
+            bounds.append(Bound(f"{NAMES[k]} brake", pose.label(), holds_N / t,
+                                f"{t / g:.3f}·m·g, holds {holds_N:.0f} N at the cable "
+                                f"({m.brake_holding_torque_Nm:g} N·m / {sf_brake:g})"))
+    limiting = min(bounds, key=lambda b: b.max_kg)
+    return Rating(limiting.max_kg, limiting, tuple(bounds))
+
+
+# -- the swing's apex ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Apex:
+    x: float
+    y: float
+    bottom_speed_m_s: float
+    radius_m: float
+    terms_J: dict[str, float]  # the energy balance's terms
+
+
+def far_reel_force_N(m: Motor, current_A: float) -> float:
+    """The far side's pull on its cable while reeling in with `current_A` (net of its gear friction)."""
+    return max(m.torque_constant_Nm_A * current_A - m.friction_coulomb_Nm, 0.0) / m.cable_m_per_rad / (
+        1.0 + m.friction_load_ratio)
+
+
+def predict_apex(cfg: CellConfig, mass_kg: float | None = None) -> Apex:
+    """Where the swing from (x0, h_d) turns (module docstring: the two-half energy balance)."""
+    geo = Geometry.from_config(cfg)
+    mass = cfg.controller.assumed_mass_kg if mass_kg is None else mass_kg
+    g = cfg.plant.gravity_m_s2
+    x0, h = cfg.payload.x0, cfg.task.lift_height
+    xt, yt = geo.pulleys[TOP]
+    near = geo.side_in_half_plane(x0)
+    far = RIGHT if near == LEFT else LEFT
+    mn, mf = _motor(cfg, near), _motor(cfg, far)
+    radius = math.hypot(x0 - xt, h - yt)
+    side = 1.0 if far == RIGHT else -1.0
+    yb = yt - radius
+    bx = xt
+    # the near cable's payout per unit box speed at the bottom (velocity along +x·side)
+    ux, _, _ = geo.unit(near, bx, yb)
+    c_b = abs(ux)
+    m_r = mn.inertia_kgm2 / mn.cable_m_per_rad ** 2
+    f_drag = mn.friction_coulomb_Nm / mn.cable_m_per_rad
+    f_far = far_reel_force_N(mf, cfg.controller.swing_tension_current_A)
+    l_near = [geo.length(near, x0, h), geo.length(near, bx, yb)]
+    l_far = [geo.length(far, x0, h), geo.length(far, bx, yb)]
+    fall = mass * g * (h - yb) + f_far * (l_far[0] - l_far[1]) - f_drag * (l_near[1] - l_near[0])
+    v2 = max(2.0 * fall / (mass + m_r * c_b * c_b), 0.0)
+    y_a = h
+    for _ in range(20):  # the rise's cable lengths depend on where it ends: a few fixed-point steps
+        dx = math.sqrt(max(radius * radius - (yt - y_a) ** 2, 0.0))
+        xa = xt + side * dx
+        rise = (0.5 * mass * v2 + f_far * (l_far[1] - geo.length(far, xa, y_a))
+                - f_drag * (geo.length(near, xa, y_a) - l_near[1]))
+        y_new = min(yb + max(rise, 0.0) / (mass * g), yt - 1e-6)
+        if abs(y_new - y_a) < 1e-7:
+            break
+        y_a = y_new
+    xa = xt + side * math.sqrt(max(radius * radius - (yt - y_a) ** 2, 0.0))
+    terms = {"potential_fall": mass * g * (h - yb), "far_pull": f_far * (l_far[0] - geo.length(far, xa, y_a)),
+             "near_drag": f_drag * (geo.length(near, xa, y_a) - l_near[0]),
+             "near_drum_left_behind": 0.5 * m_r * c_b * c_b * v2}
+    return Apex(xa, y_a, math.sqrt(v2), radius, {k: round(v, 3) for k, v in terms.items()})

@@ -5,17 +5,77 @@ Feed-forward Cartesian velocity straight up to h_d: the top and the side motor i
 plane driven (the square inverse kinematics), the far side reeling in with its tension current only
 while its cable shortens; camera feedback with controller.lift_feedback_gain_1_s (0 in the paper);
 when the profile has run out short of h_d (cable stretch) it creeps on until the camera sees h_d.
+
+Beyond the paper: once the box hangs free and the lift cruises, the payload's mass is estimated from the
+top current (the estimator's tension: k_T·I less the gear friction and the rotor's J·α, through the
+gear) and the statics of the two lifting cables, averaged over monitors.liftoff_window_s. An estimate
+beyond the cell's rated payload raises OVERLOAD: the box is set back down (SETDOWN) and the cell then
+stops with fault 16 (overload). Otherwise an estimate more than controller.mass_estimate_tolerance from
+the assumed mass replaces it (Program.believe_mass): the load-proportional thresholds follow.
 """
 
 from __future__ import annotations
 
 from plc.control.cartesian import Segment, cartesian
-from plc.control.kinematics import TOP
+from plc.control.kinematics import LEFT, RIGHT, TOP
+from plc.control.rating import predict_apex, rate
+from plc.core.faults import FaultCode
 from plc.core.images import InputImage, OutputImage
+from plc.program.estimator import Estimator
 from plc.program.frame import Program
 from plc.program.fsm import TaskEvent
 from plc.program.monitors import Monitor
 from plc.program.spec import StateSpec
+
+
+class LiftOffMass:
+    """The overload monitor's memory: the payload's mass from the top cable's estimated tension while the
+    box hangs free and the lift cruises, averaged over a window. Updated by the monitor itself."""
+
+    def __init__(self, program: Program) -> None:
+        self.p = program
+        m = program.cfg.monitors
+        self.settle_s, self.window_s = m.liftoff_settle_s, m.liftoff_window_s
+        self.g = program.cfg.plant.gravity_m_s2
+        self.reset()
+
+    def reset(self) -> None:
+        self.airborne_t: float | None = None
+        self.sum_kg = 0.0
+        self.n = 0
+        self.t_first: float | None = None
+        self.estimate_kg: float | None = None
+
+    def __call__(self, e: Estimator, cruising: bool) -> float | None:
+        """The estimate once the window is complete (then fixed), else None."""
+        if self.estimate_kg is not None:
+            return self.estimate_kg
+        if not self.p.airborne():
+            self.airborne_t = None
+            return None
+        if self.airborne_t is None:
+            self.airborne_t = e.t
+        if not cruising or e.t - self.airborne_t < self.settle_s:
+            return None
+        geo = self.p.geo
+        near = geo.side_in_half_plane(e.x)
+        far = LEFT + RIGHT - near
+        tx, ty, _ = geo.unit(TOP, e.x, e.y)
+        nx, ny, _ = geo.unit(near, e.x, e.y)
+        fx, fy, _ = geo.unit(far, e.x, e.y)
+        if abs(nx) < 1e-6:
+            return None
+        # the horizontal balance gives the near cable's share: T_near = −(T_top·u_top,x + T_far·u_far,x) / u_near,x
+        # (the far side's few newtons of tension current pull sideways: 6 % of 14 kg if left out)
+        t_top, t_far = e.tension_N[TOP], e.tension_N[far]
+        t_near = -(t_top * tx + t_far * fx) / nx
+        self.sum_kg += (t_top * ty + t_near * ny + t_far * fy) / self.g
+        self.n += 1
+        if self.t_first is None:
+            self.t_first = e.t
+        if e.t - self.t_first >= self.window_s:
+            self.estimate_kg = self.sum_kg / self.n
+        return self.estimate_kg
 
 
 class Lift:
@@ -24,16 +84,76 @@ class Lift:
     def __init__(self, program: Program) -> None:
         self.p = program
         self.segment: Segment | None = None
+        self._believed = False
+
+    def _setup(self) -> None:
+        """The parts that need the program's config (built when the program's frame asks for the specs)."""
+        if not hasattr(self, "mass"):
+            cfg = self.p.cfg
+            self.mass = LiftOffMass(self.p)
+            self.rated_kg = rate(cfg, predict_apex(cfg).x).rated_kg
+
+    def _cruising(self, t: float) -> bool:
+        seg = self.segment
+        if seg is None:
+            return False
+        ramp = seg.profile.v_max / seg.profile.accel if seg.profile.accel > 0 else 0.0
+        return seg.t0_s + ramp <= t <= seg.t0_s + seg.duration_s - ramp
+
+    def _estimate(self, e: Estimator) -> float:
+        est = self.mass(e, self._cruising(e.t))
+        return -1.0 if est is None else est
 
     def spec(self) -> StateSpec:
+        self._setup()
         p, m = self.p, self.p.cfg.monitors
         h = p.cfg.task.lift_height
         return StateSpec(
-            monitors=(Monitor(TaskEvent.LIFTED, "lift height reached", lambda e: e.y,
+            monitors=(Monitor(TaskEvent.OVERLOAD, "payload above the rating (lift-off estimate)", self._estimate,
+                              above=self.rated_kg, reset=self.mass.reset),
+                      Monitor(TaskEvent.LIFTED, "lift height reached", lambda e: e.y,
                               above=h - m.lift_height_tolerance_m,
-                              when=lambda e: self.segment is not None and self.segment.done(e.t)),),
-            enter=self.enter, control=self.control,
+                              when=lambda e: self.segment is not None and self.segment.done(e.t))),
+            enter=self.enter, coordinate=self.coordinate, control=self.control,
             taut=lambda: (TOP, p.geo.side_in_half_plane(p.est.x)) if p.airborne() else ())
+
+    def coordinate(self, img: InputImage) -> None:
+        """Once the lift-off estimate is in: it replaces the assumed mass when it differs by more than
+        controller.mass_estimate_tolerance."""
+        est = self.mass.estimate_kg
+        if est is None or self._believed:
+            return
+        self._believed = True
+        p = self.p
+        p.mass_estimate_kg = round(est, 3)
+        if abs(est - p.mass_kg) > p.cfg.controller.mass_estimate_tolerance * p.mass_kg:
+            p.believe_mass(est)
+
+    def setdown_spec(self) -> StateSpec:
+        """Overload: straight down to the ground with the lift's drives, then fault 16."""
+        p, m, c = self.p, self.p.cfg.monitors, self.p.cfg.controller
+        settled = p.geo.box_half_h + c.ground_margin_m
+        return StateSpec(
+            monitors=(Monitor(FaultCode.OVERLOAD, "overload: the box is back on the ground", lambda e: e.y,
+                              below=settled, when=lambda e: abs(e.vy) < m.still_speed_m_s,
+                              hold_s=m.drop_ground_hold_s),),
+            enter=self.enter_setdown, control=self.control_setdown,
+            taut=lambda: (TOP, p.geo.side_in_half_plane(p.est.x)) if p.airborne() else ())
+
+    def enter_setdown(self, img: InputImage) -> float:
+        e, c = self.p.est, self.p.cfg.controller
+        self.segment = Segment.between((e.x, e.y), (e.x, self.p.geo.box_half_h), img.t_s, c.lift_speed_m_s,
+                                       c.accel_m_s2)
+        return self.segment.duration_s + 1.0
+
+    def control_setdown(self, img: InputImage) -> OutputImage:
+        p = self.p
+        e, c, t = p.est, p.cfg.controller, img.t_s
+        assert self.segment is not None
+        vx, vy = self.segment.velocity(t, e.x, e.y, c.lift_feedback_gain_1_s)
+        if self.segment.done(t):
+            vy = -c.creep_speed_m_s  # stretch: on down until the camera sees the box on the ground
+        return cartesian(p.geo, *p.kinematic_xy(), vx, vy, c.tension_current_A)
 
     def enter(self, img: InputImage) -> float:
         e, c = self.p.est, self.p.cfg.controller

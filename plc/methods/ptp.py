@@ -49,7 +49,8 @@ class PtpProgram(Program):
              S.SHIFT: TaskEvent.CONTACT, S.PLACE: TaskEvent.PLACED}  # the paper merges 3→4 and 4→5
     table = {(S.STARTUP, TaskEvent.OPERATIONAL): S.LIFT, (S.LIFT, TaskEvent.LIFTED): S.TRANSPORT,
              (S.TRANSPORT, TaskEvent.APEX): S.DROP, (S.DROP, TaskEvent.CLEARED): S.SHIFT,
-             (S.SHIFT, TaskEvent.CONTACT): S.PLACE, (S.PLACE, TaskEvent.PLACED): S.DONE}
+             (S.SHIFT, TaskEvent.CONTACT): S.PLACE, (S.PLACE, TaskEvent.PLACED): S.DONE,
+             (S.LIFT, TaskEvent.OVERLOAD): S.SETDOWN}  # the paper variant's lift estimates the mass
 
     def __init__(self, cfg: CellConfig, total_time_s: float | None = None):
         """`total_time_s`: the whole task's time (the swing's on this config); default ptp.total_time_s;
@@ -112,6 +113,7 @@ class PtpProgram(Program):
                                      taut=self._taut)
         if self.lift is not None:
             specs[S.LIFT] = self.lift.spec()
+            specs[S.SETDOWN] = self.lift.setdown_spec()
         specs[S.DONE] = StateSpec(control=self._done)
         return specs
 

@@ -7,6 +7,8 @@ decisions it takes (coordination) and what it commands (a simple continuous cont
 
 from __future__ import annotations
 
+import math
+
 from plc.config.schema import CellConfig
 from plc.control.cartesian import cartesian
 from plc.control.commands import FREE, HELD, brake_then_off, current, release_then, velocity
@@ -23,6 +25,7 @@ from plc.program.monitors import Monitor
 from plc.program.spec import StateSpec
 
 IMPACT_FILTER_SETTLE = 3  # time constants after the top starts moving before its current filter has settled (95 %)
+SWING_SLOWDOWN = 1.46  # the swing lasts ≈ 1.46 × the free pendulum's half period (the near drum): 1.5 s here
 
 
 class ApexDetector:
@@ -61,6 +64,7 @@ class SwingProgram(Program):
         (S.CLEAR, TaskEvent.CLEARED): S.SLIDE,
         (S.SLIDE, TaskEvent.CONTACT): S.PLACE,
         (S.PLACE, TaskEvent.PLACED): S.DONE,
+        (S.LIFT, TaskEvent.OVERLOAD): S.SETDOWN,
     }
 
     def __init__(self, cfg: CellConfig):
@@ -69,7 +73,9 @@ class SwingProgram(Program):
         self.half_h = cfg.box.height_m / 2
         self.target_x = cfg.task.target_x
         self.lift_height = cfg.task.lift_height
-        self.x_drop = cfg.task.target_x + c.drop_offset_m
+        self.x_drop_min = cfg.task.target_x + c.drop_offset_m
+        self.x_drop = self.x_drop_min  # set at the apex: never less than the apex less drop_walk_m
+        self.impact_A = c.impact_current_A * cfg.load_scale  # the top current step that means impact
         self.profile = Trapezoid(0.0, 1.0, 1.0)  # set on entry by each profiled state
         self.profile_t0 = 0.0
         self.clear_y = 0.0
@@ -110,8 +116,17 @@ class SwingProgram(Program):
 
     def _current_step(self, event: TaskEvent, name: str, below_m: float) -> Monitor:
         """A step in the top current (against its filtered value) while paying out near the ground."""
-        return Monitor(event, name, lambda e: abs(e.top_current_dev), above=self.c.impact_current_A,
+        return Monitor(event, name, lambda e: abs(e.top_current_dev), above=0.0, bound_fn=lambda e: self.impact_A,
                        when=lambda e: e.y < below_m and self._moving_for(e))
+
+    def believe_mass(self, mass_kg: float) -> None:
+        """The load-proportional thresholds follow the believed mass (the lift-off estimate)."""
+        super().believe_mass(mass_kg)
+        self.impact_A = self.c.impact_current_A * mass_kg / self.c.reference_mass_kg
+
+    def _half_period_s(self, x: float, y: float) -> float:
+        """Half a period of the pendulum on the top cable from (x, y), small-angle: π·√(L/g)."""
+        return math.pi * math.sqrt(self.geo.length(TOP, x, y) / self.cfg.plant.gravity_m_s2)
 
     # -- the states ------------------------------------------------------------------------------------
     def state_specs(self) -> dict[S, StateSpec]:
@@ -122,10 +137,12 @@ class SwingProgram(Program):
         settled = half_h + c.ground_margin_m
         return {
             S.LIFT: self.lift.spec(),
+            S.SETDOWN: self.lift.setdown_spec(),
             S.SWING: StateSpec(
                 monitors=(Monitor(TaskEvent.APEX, "swing apex", lambda e: e.x,
                                   when=lambda e: self.apex(e, self.fsm.time_in_state(e.t)), reset=self.apex.reset),),
-                enter=lambda img: 1.5,  # half a pendulum period (1.03 s) slowed by the near drum
+                # half a pendulum period (1.03 s on the default cell) slowed by the near drum
+                enter=lambda img: SWING_SLOWDOWN * self._half_period_s(self.est.x, self.est.y),
                 control=self._swing, taut=lambda: (TOP,)),
             S.DROP: StateSpec(
                 monitors=(self._current_step(TaskEvent.IMPACT, "ground impact (top current step)", near_ground),
@@ -163,6 +180,7 @@ class SwingProgram(Program):
 
     # DROP: the top pays out; the right brake is switched in a band so the box lands near the target
     def _enter_drop(self, img: InputImage) -> float:
+        self.x_drop = max(self.x_drop_min, self.est.x - self.c.drop_walk_m)
         self.right_brake.set(True, img.t_s)
         return self._start_profile(-(self.est.y - self.half_h), self.c.lift_speed_m_s, img.t_s)
 
@@ -208,7 +226,8 @@ class SwingProgram(Program):
     # SLIDE: top brake on, right released: a slow pendulum into the placed box
     def _enter_slide(self, img: InputImage) -> float:
         self.contact_x_ref = self.target_x
-        return 1.5
+        # a quarter period to the neighbour, slowed by the far drum, and the contact's stillness
+        return max(1.5, SWING_SLOWDOWN * self._half_period_s(self.est.x, self.est.y) + self.c.contact_still_s)
 
     def _slide(self, img: InputImage) -> OutputImage:
         return OutputImage(brake_then_off(img.top, velocity(0.0)), self._left(), FREE)

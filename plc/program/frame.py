@@ -50,6 +50,12 @@ class Program(Scanned):
         self.out: OutputImage = SAFE_OUTPUT
         self._pending_fault: FaultCode | None = None
         self.expected_s = cfg.monitors.expected_state_s  # how long the present state should take
+        # what the controller believes the payload weighs: controller.assumed_mass_kg until the lift-off
+        # estimate (plc/methods/lift.py) replaces it; the load-proportional thresholds follow it
+        self.mass_kg = cfg.controller.assumed_mass_kg
+        self.mass_estimate_kg: float | None = None
+        self._weight_N = self.mass_kg * cfg.plant.gravity_m_s2
+        self._per_ea = 1.0 / cfg.cable.ea_N
 
     # -- to be provided by the method --------------------------------------------------------------
     def state_specs(self) -> dict[TaskState, StateSpec]:
@@ -92,12 +98,43 @@ class Program(Scanned):
                     bound_fn=lambda e: lim.state_timeout_factor * self.expected_s + 0.5),
             # |encoder length − camera distance| on the cables the state needs taut: > 0 slack, < 0 the
             # cable is longer than the drum says (slipped); held briefly to pass the drop's bounces
+            # the cable's elastic stretch under its expected tension is no slip: T̂·L/EA is added back
             Monitor(FaultCode.CABLE_SLACK, "cable slack or slipped where tension is needed",
-                    lambda e: max((abs(e.slack_m(k)) for k in self.taut_cables()), default=0.0), ALL_STATES,
-                    above=lim.slack_m, hold_s=lim.slack_hold_s),
+                    lambda e: self.slack_beyond_stretch_m(), ALL_STATES, above=lim.slack_m, hold_s=lim.slack_hold_s),
             Monitor(FaultCode.TENSION_LIMIT, "cable tension estimate above the limit", lambda e: max(e.tension_N),
                     ALL_STATES, above=lim.tension_max_N),
         ]
+
+    def believe_mass(self, mass_kg: float) -> None:
+        """The payload mass the controller works with from now on (the lift-off estimate)."""
+        self.mass_kg = mass_kg
+        self._weight_N = mass_kg * self.cfg.plant.gravity_m_s2
+
+    def expected_tensions_N(self, taut: tuple[int, ...]) -> tuple[float, ...]:
+        """The tension each taut cable should carry for the believed mass: the statics of two taut cables
+        (the box moving slowly), or on one cable the pendulum's m·(g·u_y + v²/L)."""
+        e, geo = self.est, self.geo
+        if len(taut) == 1:
+            ux, uy, length = geo.unit(taut[0], e.x, e.y)
+            return (self.mass_kg * (self.cfg.plant.gravity_m_s2 * uy + (e.vx * e.vx + e.vy * e.vy) / length),)
+        if len(taut) == 2:
+            ax, ay, _ = geo.unit(taut[0], e.x, e.y)
+            bx, by, _ = geo.unit(taut[1], e.x, e.y)
+            det = ax * by - bx * ay
+            if abs(det) > 1e-6:
+                w = self._weight_N
+                return (max(-bx * w / det, 0.0), max(ax * w / det, 0.0))
+        return tuple(0.0 for _ in taut)
+
+    def slack_beyond_stretch_m(self) -> float:
+        """The slack monitor's signal: |encoder length − camera distance + T̂·L/EA| on the taut cables."""
+        taut = self.taut_cables()
+        if not taut:
+            return 0.0
+        e = self.est
+        expected = self.expected_tensions_N(taut)
+        return max(abs(e.slack_m(k) + t * self.geo.length(k, e.x, e.y) * self._per_ea)
+                   for k, t in zip(taut, expected, strict=True))
 
     def taut_cables(self) -> tuple[int, ...]:
         """The cables the present state relies on being taut (checked for slack)."""
@@ -160,7 +197,8 @@ class Program(Scanned):
         spec = self.specs[self.fsm.state]
         if taken is not None:
             self.firings.append(next(f for f in fired if f.event == taken))
-            self.last_monitor = int(taken)
+            if taken <= TaskEvent.PLACED:  # the paper's monitors (1)-(7); OVERLOAD is reported as its fault
+                self.last_monitor = int(taken)
             expected = spec.enter(img) if spec.enter is not None else None
             m = self.cfg.monitors
             self.expected_s = expected if expected is not None else (

@@ -18,6 +18,7 @@ class TaskEvent(IntEnum):
     CLEARED = 5      # (5) clearance reached (PTP: drop done, hovering)
     CONTACT = 6      # (6) contact with the neighbour (PTP: shift done)
     PLACED = 7       # (7) ground contact: placed
+    OVERLOAD = 8     # beyond the paper: the mass estimated at lift-off exceeds the cell's rating
 
 
 class TaskState(IntEnum):
@@ -29,6 +30,7 @@ class TaskState(IntEnum):
     SLIDE = 5       # fine-position: slide to the neighbour
     PLACE = 6       # fine-position: down along the neighbour
     DONE = 7
+    SETDOWN = 8     # overload: the box is set back down, then the fault (code 16)
     TRANSPORT = 12  # PTP: horizontal transport
     SHIFT = 15      # PTP: horizontal move to the final x
     FAULT = 99

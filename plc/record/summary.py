@@ -110,8 +110,12 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
                                "right": list(cfg.geometry.pulley_right_m)},
                  "cable_m_per_rad": {m: getattr(cfg.motors, m).cable_m_per_rad for m in MOTORS},
                  "start_m": [cfg.payload.x0, cfg.payload.y0], "lift_height_m": cfg.task.lift_height,
-                 "drop_x_m": cfg.task.target_x + cfg.controller.drop_offset_m, "payload_kg": cfg.payload.mass},
+                 "drop_x_m": cfg.task.target_x + cfg.controller.drop_offset_m, "payload_kg": cfg.payload.mass,
+                 "assumed_mass_kg": cfg.controller.assumed_mass_kg,
+                 "estimated_mass_kg": getattr(program, "mass_estimate_kg", None)},
         "peak_tension_N": peak,
+        "tension_limit_N": cfg.limits.tension_max_N,
+        "currents_A": currents(cfg, trace),
         "peak_tension_source": "plant" if truth else "estimate from motor current (braked cables not seen)",
         "fault": fault,
         "io": target.io_counters(),
@@ -120,6 +124,22 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
                    **({"ptp.variant": cfg.ptp.variant} if controller == "ptp" else {})},
     }
     return summary
+
+
+def currents(cfg: CellConfig, trace: TraceWriter) -> dict[str, dict[str, float | None]]:
+    """Per motor, the measured current (the input image's, as the drive reports it) against the drive's
+    limits: `peak` (largest |I| at any scan) against `peak_limit` (current_max_A), `rms` over the whole run
+    against `continuous_limit` (current_continuous_A)."""
+    out: dict[str, dict[str, float | None]] = {}
+    for m in MOTORS:
+        motor = getattr(cfg.motors, m)
+        name = f"{m}.current"
+        series = trace.column(name) if name in trace.columns and trace.rows else []
+        peak = max((abs(i) for i in series), default=None)
+        rms = math.sqrt(math.fsum(i * i for i in series) / len(series)) if series else None
+        out[m] = {"peak": None if peak is None else round(peak, 4), "rms": None if rms is None else round(rms, 4),
+                  "peak_limit": motor.current_max_A, "continuous_limit": motor.current_continuous_A}
+    return out
 
 
 def _row_at(trace: TraceWriter, t_s: float) -> int:

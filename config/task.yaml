@@ -46,7 +46,9 @@ controller:
   ground_margin_m: 0.004      # [m] ground contact expected when the box bottom is within this
   assumed_mass_kg: auto       # [kg] what the controller believes the payload weighs (auto: payload.mass); the
                               #   plant gets payload.mass. The rating check judges this mass before anything moves
-  reference_mass_kg: 14.0     # [kg] the payload the load-proportional values (impact_current_A) were set for [paper]
+  reference_mass_kg: 14.0     # [kg] the payload the load-proportional values were set for [paper]: impact_current_A
+                              #   and the side currents' pull at the cable (tension_current_A, swing_tension_current_A)
+                              #   scale by the believed mass / this
   mass_estimate_tolerance: 0.10  # the lift-off estimate replaces assumed_mass_kg when it differs by more than this
                               #   (relative): the estimate's own scatter is ≈ 2 % (friction model, cable bounce)
 

@@ -56,7 +56,9 @@ motors:
   right: *side
 
 controller:
-  # the side currents in A of the new motors, for the lab's forces at the cable (plc/control/rating.py
-  # far_reel_force_N): ≈ 6 N to keep a cable taut, ≈ 9 N for the swing's far-side reel-in
+  # the side currents of the new motors at controller.reference_mass_kg (14 kg; above it they scale with the
+  # payload, plc/control/rating.py scaled_current): ≈ 6 N at the cable to keep it taut, ≈ 9 N for the swing's
+  # far-side reel-in (≈ 66 N at 100 kg: the far drum's 17 kg must keep up with a fast swing; 5 N at 10 kg
+  # left the far cable slack at the apex, 40 N threw a 10 kg box out of the workspace)
   tension_current_A: 0.030
   swing_tension_current_A: 0.045

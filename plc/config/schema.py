@@ -149,7 +149,7 @@ class Task(_Frozen):
     target_x: float  # `auto` in YAML: touching the neighbour's right face (resolved at validation)
     lift_height: Pos  # h_d; `auto`: the neighbour cleared by neighbour_clearance_m at the arc's bottom
     timeout_s: Pos
-    neighbour_clearance_m: NonNeg = CLEARANCE_DEFAULT_M  # box bottom above the neighbour's top where the swing passes it
+    neighbour_clearance_m: NonNeg = CLEARANCE_DEFAULT_M  # box bottom above the neighbour where the swing passes
 
 
 class Rating(_Frozen):

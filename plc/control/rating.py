@@ -153,6 +153,8 @@ def rate(cfg: CellConfig, apex_x: float | None = None) -> Rating:
                                 f"{NAMES[k]} {t_dyn / g:.3f}·m·g, working load {wll:.0f} N"))
         accelerating = tensions_per_kg(geo, pose.x, pose.y, pose.cables, accel, g)
         for k in pose.driven:
+            if static.get(k, 0.0) <= 0.0:
+                continue  # slack there: the other cable carries the box
             m = _motor(cfg, k)
             base = drive_current(m, 0.0)
             per_kg = drive_current(m, static[k]) - base
@@ -161,11 +163,13 @@ def rate(cfg: CellConfig, apex_x: float | None = None) -> Rating:
                                 f"{static[k] / g:.3f}·m·g on its cable, {per_kg:.4f} A/kg + {base:.3f} A, "
                                 f"continuous {m.current_continuous_A:g} A"))
             base_pk = drive_current(m, 0.0, accel)
-            per_kg_pk = drive_current(m, accelerating[k]) - drive_current(m, 0.0)
+            per_kg_pk = drive_current(m, accelerating.get(k, static[k])) - drive_current(m, 0.0)
             bounds.append(Bound(f"{NAMES[k]} drive (peak)", pose.label(), (m.current_max_A - base_pk) / per_kg_pk,
                                 f"accelerating at {accel:g} m/s², {per_kg_pk:.4f} A/kg + {base_pk:.3f} A, "
                                 f"peak {m.current_max_A:g} A"))
         for k in pose.braked:
+            if static.get(k, 0.0) <= 0.0:
+                continue
             m = _motor(cfg, k)
             t = static[k] * pose.dynamic_factor
             holds_N = m.brake_holding_torque_Nm / m.cable_m_per_rad / sf_brake
@@ -192,6 +196,15 @@ def far_reel_force_N(m: Motor, current_A: float) -> float:
         1.0 + m.friction_load_ratio)
 
 
+def scaled_current(m: Motor, current_A: float, scale: float) -> float:
+    """The current that pulls `scale` times the cable force `current_A` pulls on motor m (net of its gear
+    friction): the side currents are set for controller.reference_mass_kg and follow the payload."""
+    if scale == 1.0:
+        return current_A
+    force = far_reel_force_N(m, current_A) * scale
+    return (m.friction_coulomb_Nm + force * m.cable_m_per_rad * (1.0 + m.friction_load_ratio)) / m.torque_constant_Nm_A
+
+
 def predict_apex(cfg: CellConfig, mass_kg: float | None = None) -> Apex:
     """Where the swing from (x0, h_d) turns (module docstring: the two-half energy balance)."""
     geo = Geometry.from_config(cfg)
@@ -211,7 +224,8 @@ def predict_apex(cfg: CellConfig, mass_kg: float | None = None) -> Apex:
     c_b = abs(ux)
     m_r = mn.inertia_kgm2 / mn.cable_m_per_rad ** 2
     f_drag = mn.friction_coulomb_Nm / mn.cable_m_per_rad
-    f_far = far_reel_force_N(mf, cfg.controller.swing_tension_current_A)
+    scale = max(1.0, mass / cfg.controller.reference_mass_kg)  # as the program scales it (Program._scale_currents)
+    f_far = far_reel_force_N(mf, cfg.controller.swing_tension_current_A) * scale
     l_near = [geo.length(near, x0, h), geo.length(near, bx, yb)]
     l_far = [geo.length(far, x0, h), geo.length(far, bx, yb)]
     fall = mass * g * (h - yb) + f_far * (l_far[0] - l_far[1]) - f_drag * (l_near[1] - l_near[0])

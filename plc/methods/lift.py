@@ -153,7 +153,7 @@ class Lift:
         vx, vy = self.segment.velocity(t, e.x, e.y, c.lift_feedback_gain_1_s)
         if self.segment.done(t):
             vy = -c.creep_speed_m_s  # stretch: on down until the camera sees the box on the ground
-        return cartesian(p.geo, *p.kinematic_xy(), vx, vy, c.tension_current_A)
+        return cartesian(p.geo, *p.kinematic_xy(), vx, vy, p.tension_A)
 
     def enter(self, img: InputImage) -> float:
         e, c = self.p.est, self.p.cfg.controller
@@ -168,4 +168,4 @@ class Lift:
         vx, vy = self.segment.velocity(t, e.x, e.y, c.lift_feedback_gain_1_s)
         if self.segment.done(t) and e.y < p.cfg.task.lift_height:
             vy = c.creep_speed_m_s  # cable stretch left it short: creep on until monitor (2) sees h_d
-        return cartesian(p.geo, *p.kinematic_xy(), vx, vy, c.tension_current_A)
+        return cartesian(p.geo, *p.kinematic_xy(), vx, vy, p.tension_A)

@@ -133,7 +133,7 @@ class PtpProgram(Program):
         e = self.est
         assert self.segment is not None
         vx, vy = self.segment.velocity(img.t_s, e.x, e.y, self.p.position_gain_1_s)
-        return cartesian(self.geo, *self.kinematic_xy(), vx, vy, self.c.tension_current_A, other_always_powered=True,
+        return cartesian(self.geo, *self.kinematic_xy(), vx, vy, self.tension_A, other_always_powered=True,
                          other_tracked=self.far_tracked)
 
     def _done(self, img: InputImage) -> OutputImage:

@@ -176,7 +176,7 @@ class SwingProgram(Program):
 
     # SWING: top brake on, near side free, the far side reels in with a small current
     def _swing(self, img: InputImage) -> OutputImage:
-        return OutputImage(brake_then_off(img.top, velocity(0.0)), FREE, current(self.c.swing_tension_current_A))
+        return OutputImage(brake_then_off(img.top, velocity(0.0)), FREE, current(self.swing_tension_A))
 
     # DROP: the top pays out; the right brake is switched in a band so the box lands near the target
     def _enter_drop(self, img: InputImage) -> float:
@@ -207,7 +207,7 @@ class SwingProgram(Program):
         if img.t_s - self.profile_t0 >= self.profile.duration_s:
             v = -self.c.creep_speed_m_s  # the profile ran out above the ground (stretch, gear): creep down until (4)
         w_top = self.geo.reel_speed(TOP, e.x, e.y, 0.0, v)
-        right = brake_then_off(img.right, current(self.c.swing_tension_current_A)) if self.right_brake.engaged else FREE
+        right = brake_then_off(img.right, current(self.swing_tension_A)) if self.right_brake.engaged else FREE
         return OutputImage(release_then(img.top, velocity(w_top)), self._left(), right)
 
     # CLEAR: straight up a little (top + right driven, feed-forward), the left stays free

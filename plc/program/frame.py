@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from plc.config.schema import CellConfig
 from plc.control.commands import current, velocity
 from plc.control.kinematics import Geometry
+from plc.control.rating import scaled_current
 from plc.core.faults import FaultCode, FaultRecord
 from plc.core.images import SAFE_OUTPUT, InputImage, OutputImage
 from plc.core.scanned import Scanned
@@ -40,6 +41,8 @@ class Program(Scanned):
         self.geo = Geometry.from_config(cfg)
         self.est = Estimator(cfg, self.geo)
         self.fsm = Fsm(dict(self.table))
+        self.tension_A = self.swing_tension_A = 0.0
+        self._scale_currents(cfg.controller.assumed_mass_kg)
         self.specs: dict[TaskState, StateSpec] = {TaskState.STARTUP: self.startup_spec(), **self.state_specs()}
         task = [dataclasses.replace(m, states=frozenset({state}))
                 for state, spec in self.specs.items() for m in spec.monitors]
@@ -67,8 +70,7 @@ class Program(Scanned):
         """Before (1): brakes released, top and left holding still, right keeping its cable taut;
         (1) fires when every brake reports released, the camera delivers and the start-up time has
         passed."""
-        tension = self.cfg.controller.tension_current_A
-        out = OutputImage(velocity(0.0), velocity(0.0), current(tension))
+        out = OutputImage(velocity(0.0), velocity(0.0), current(self.tension_A))
         return StateSpec(
             control=lambda img: out,
             monitors=(Monitor(TaskEvent.OPERATIONAL, "system operational", lambda e: e.t,
@@ -109,6 +111,18 @@ class Program(Scanned):
         """The payload mass the controller works with from now on (the lift-off estimate)."""
         self.mass_kg = mass_kg
         self._weight_N = mass_kg * self.cfg.plant.gravity_m_s2
+        self._scale_currents(mass_kg)
+
+    def _scale_currents(self, mass_kg: float) -> None:
+        """The side currents that keep a cable taut (tension_current_A) and reel the swing's far side in
+        (swing_tension_current_A) are set for controller.reference_mass_kg: above it their pull at the cable
+        scales with the payload (a heavy box's fast swing needs the far cable to keep up); below it they stay
+        (the far drum's own inertia and drag do not get lighter, and a light box is not thrown)."""
+        c = self.cfg.controller
+        scale = max(1.0, mass_kg / c.reference_mass_kg)  # below the reference the far drum's own needs rule
+        motor = self.cfg.motors.right
+        self.tension_A = scaled_current(motor, c.tension_current_A, scale)
+        self.swing_tension_A = scaled_current(motor, c.swing_tension_current_A, scale)
 
     def expected_tensions_N(self, taut: tuple[int, ...]) -> tuple[float, ...]:
         """The tension each taut cable should carry for the believed mass: the statics of two taut cables

@@ -1,0 +1,93 @@
+"""The design range co-simulated: the heavy cell across its payloads and starts, a box the controller
+misjudges by 20 %, an overload set back down, two other cells, and the apex formula against the plant."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from plc.app.run import run_cycle
+from plc.config.schema import CellConfig, load_config
+from plc.control.feasibility import check_task
+from plc.program.fsm import TaskState
+
+CELLS = Path(__file__).resolve().parents[2] / "config" / "cells"
+HEAVY = str(CELLS / "heavy.yaml")
+
+
+def _swing(cfg: CellConfig):
+    assert check_task(cfg).feasible
+    return run_cycle(cfg, "swing", "fmu")
+
+
+def _clean(s: dict, mm: float) -> None:
+    assert s["completed"] and s["fault"] is None, s["fault"]
+    assert s["placement_error_mm"] <= mm
+    for m, c in s["currents_A"].items():  # the drives' limits: peak at every instant, continuous over the rms
+        assert c["peak"] <= c["peak_limit"] + 1e-6 and c["rms"] <= c["continuous_limit"], m
+
+
+def _apex_x(result) -> float:
+    xs = result.trace.column("truth.x")
+    states = result.trace.column("state")
+    return max(x for x, st in zip(xs, states, strict=True) if st == TaskState.SWING)
+
+
+@pytest.mark.parametrize(("mass", "x0"), [(100.0, -0.45), (10.0, -0.30)])
+def test_heavy_cell_corners_place_within_half_a_millimetre(mass: float, x0: float) -> None:
+    r = _swing(load_config(HEAVY, [f"payload.mass={mass}", f"payload.x0={x0}"]))
+    _clean(r.summary, 0.5)
+    est = r.summary["cell"]["estimated_mass_kg"]
+    assert est == pytest.approx(mass, rel=0.02)  # the lift-off estimate from the top current
+
+
+def test_heavy_ptp_at_100_kg_places_within_2_mm() -> None:
+    cfg = load_config(HEAVY, ["payload.mass=100", "payload.x0=-0.30"])
+    swing = _swing(cfg)
+    ptp = run_cycle(cfg, "ptp", "fmu", ptp_total_s=swing.summary["task_time_s"])
+    _clean(ptp.summary, 2.0)
+
+
+@pytest.mark.parametrize(("mass", "assumed"), [(60.0, 50.0), (40.0, 50.0)])
+def test_a_box_20_percent_off_the_assumed_mass_completes(mass: float, assumed: float) -> None:
+    """The controller is told 50 kg; the plant's box is 20 % heavier or lighter. The lift-off estimate
+    replaces the belief (beyond controller.mass_estimate_tolerance) and the cycle places within 0.5 mm."""
+    r = _swing(load_config(HEAVY, [f"payload.mass={mass}", f"controller.assumed_mass_kg={assumed}"]))
+    _clean(r.summary, 0.5)
+    assert r.program.mass_kg == pytest.approx(mass, rel=0.02)
+
+
+def test_an_overload_found_at_lift_off_is_set_back_down() -> None:
+    """The lab cell (rated 36.7 kg) told 30 kg, given 50: the estimate at lift-off exceeds the rating; the box
+    goes back down to the ground and the cell stops with fault 16."""
+    cfg = load_config(overrides=["payload.mass=50", "controller.assumed_mass_kg=30"])
+    r = _swing(cfg)
+    f = r.summary["fault"]
+    assert f is not None and f["code"] == 16 and f["kind"] == "overload" and f["safe_state"]
+    assert TaskState.SETDOWN in [s for _, s in r.program.fsm.history]
+    assert r.trace.column("truth.y")[-1] == pytest.approx(cfg.payload.y0, abs=0.003)  # back on the ground
+    assert abs(r.trace.column("truth.x")[-1] - cfg.payload.x0) < 0.02
+
+
+def test_a_tall_frame_cell_end_to_end() -> None:
+    """1.5 × 1.5 m frame, the top pulley at 2.2 m, h_d computed: the geometry's consequences derive from it."""
+    cfg = load_config(overrides=["geometry.pulley_top_m=[0.0, 2.2]", "geometry.pulley_left_m=[-0.75, 1.5]",
+                                 "geometry.pulley_right_m=[0.75, 1.5]", "geometry.workspace_x_m=[-0.7, 0.7]",
+                                 "geometry.workspace_y_m=[0.05, 1.7]", "task.lift_height=auto"])
+    _clean(_swing(cfg).summary, 0.5)
+
+
+def test_a_30_cm_box_of_50_kg_on_the_heavy_cell() -> None:
+    cfg = load_config(HEAVY, ["box.width_m=0.3", "box.height_m=0.3", "payload.y0=0.15", "payload.x0=-0.40",
+                              "payload.mass=50"])
+    assert cfg.task.target_x == pytest.approx(0.25)  # touching the neighbour, from the geometry
+    _clean(_swing(cfg).summary, 0.5)
+
+
+def test_the_apex_formula_against_the_plant() -> None:
+    """plc/control/rating.py predict_apex (two-half energy balance) against the plant's swing on the default
+    cell: within 15 mm here (docs in README: the comparison over the range)."""
+    cfg = load_config()
+    r = run_cycle(cfg, "swing", "fmu")
+    assert check_task(cfg).apex.x == pytest.approx(_apex_x(r), abs=0.015)

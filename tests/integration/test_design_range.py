@@ -59,9 +59,9 @@ def test_a_box_20_percent_off_the_assumed_mass_completes(mass: float, assumed: f
 
 
 def test_an_overload_found_at_lift_off_is_set_back_down() -> None:
-    """The lab cell (rated 36.7 kg) told 30 kg, given 50: the estimate at lift-off exceeds the rating; the box
+    """The lab cell (rated 36.7 kg) told 30 kg, given 42: the estimate at lift-off exceeds the rating; the box
     goes back down to the ground and the cell stops with fault 16."""
-    cfg = load_config(overrides=["payload.mass=50", "controller.assumed_mass_kg=30"])
+    cfg = load_config(overrides=["payload.mass=42", "controller.assumed_mass_kg=30"])
     r = _swing(cfg)
     f = r.summary["fault"]
     assert f is not None and f["code"] == 16 and f["kind"] == "overload" and f["safe_state"]

@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from plc.config.schema import CellConfig
 from plc.control.commands import current, velocity
 from plc.control.kinematics import Geometry
+from plc.control.rating import scaled_current
 from plc.core.faults import FaultCode, FaultRecord
 from plc.core.images import SAFE_OUTPUT, InputImage, OutputImage
 from plc.core.scanned import Scanned
@@ -40,6 +41,8 @@ class Program(Scanned):
         self.geo = Geometry.from_config(cfg)
         self.est = Estimator(cfg, self.geo)
         self.fsm = Fsm(dict(self.table))
+        self.tension_A = self.swing_tension_A = 0.0
+        self._scale_currents(cfg.controller.assumed_mass_kg)
         self.specs: dict[TaskState, StateSpec] = {TaskState.STARTUP: self.startup_spec(), **self.state_specs()}
         task = [dataclasses.replace(m, states=frozenset({state}))
                 for state, spec in self.specs.items() for m in spec.monitors]
@@ -50,6 +53,12 @@ class Program(Scanned):
         self.out: OutputImage = SAFE_OUTPUT
         self._pending_fault: FaultCode | None = None
         self.expected_s = cfg.monitors.expected_state_s  # how long the present state should take
+        # what the controller believes the payload weighs: controller.assumed_mass_kg until the lift-off
+        # estimate (plc/methods/lift.py) replaces it; the load-proportional thresholds follow it
+        self.mass_kg = cfg.controller.assumed_mass_kg
+        self.mass_estimate_kg: float | None = None
+        self._weight_N = self.mass_kg * cfg.plant.gravity_m_s2
+        self._per_ea = 1.0 / cfg.cable.ea_N
 
     # -- to be provided by the method --------------------------------------------------------------
     def state_specs(self) -> dict[TaskState, StateSpec]:
@@ -61,8 +70,7 @@ class Program(Scanned):
         """Before (1): brakes released, top and left holding still, right keeping its cable taut;
         (1) fires when every brake reports released, the camera delivers and the start-up time has
         passed."""
-        tension = self.cfg.controller.tension_current_A
-        out = OutputImage(velocity(0.0), velocity(0.0), current(tension))
+        out = OutputImage(velocity(0.0), velocity(0.0), current(self.tension_A))
         return StateSpec(
             control=lambda img: out,
             monitors=(Monitor(TaskEvent.OPERATIONAL, "system operational", lambda e: e.t,
@@ -92,12 +100,55 @@ class Program(Scanned):
                     bound_fn=lambda e: lim.state_timeout_factor * self.expected_s + 0.5),
             # |encoder length − camera distance| on the cables the state needs taut: > 0 slack, < 0 the
             # cable is longer than the drum says (slipped); held briefly to pass the drop's bounces
+            # the cable's elastic stretch under its expected tension is no slip: T̂·L/EA is added back
             Monitor(FaultCode.CABLE_SLACK, "cable slack or slipped where tension is needed",
-                    lambda e: max((abs(e.slack_m(k)) for k in self.taut_cables()), default=0.0), ALL_STATES,
-                    above=lim.slack_m, hold_s=lim.slack_hold_s),
+                    lambda e: self.slack_beyond_stretch_m(), ALL_STATES, above=lim.slack_m, hold_s=lim.slack_hold_s),
             Monitor(FaultCode.TENSION_LIMIT, "cable tension estimate above the limit", lambda e: max(e.tension_N),
                     ALL_STATES, above=lim.tension_max_N),
         ]
+
+    def believe_mass(self, mass_kg: float) -> None:
+        """The payload mass the controller works with from now on (the lift-off estimate)."""
+        self.mass_kg = mass_kg
+        self._weight_N = mass_kg * self.cfg.plant.gravity_m_s2
+        self._scale_currents(mass_kg)
+
+    def _scale_currents(self, mass_kg: float) -> None:
+        """The side currents that keep a cable taut (tension_current_A) and reel the swing's far side in
+        (swing_tension_current_A) are set for controller.reference_mass_kg: above it their pull at the cable
+        scales with the payload (a heavy box's fast swing needs the far cable to keep up); below it they stay
+        (the far drum's own inertia and drag do not get lighter, and a light box is not thrown)."""
+        c = self.cfg.controller
+        scale = max(1.0, mass_kg / c.reference_mass_kg)  # below the reference the far drum's own needs rule
+        motor = self.cfg.motors.right
+        self.tension_A = scaled_current(motor, c.tension_current_A, scale)
+        self.swing_tension_A = scaled_current(motor, c.swing_tension_current_A, scale)
+
+    def expected_tensions_N(self, taut: tuple[int, ...]) -> tuple[float, ...]:
+        """The tension each taut cable should carry for the believed mass: the statics of two taut cables
+        (the box moving slowly), or on one cable the pendulum's m·(g·u_y + v²/L)."""
+        e, geo = self.est, self.geo
+        if len(taut) == 1:
+            ux, uy, length = geo.unit(taut[0], e.x, e.y)
+            return (self.mass_kg * (self.cfg.plant.gravity_m_s2 * uy + (e.vx * e.vx + e.vy * e.vy) / length),)
+        if len(taut) == 2:
+            ax, ay, _ = geo.unit(taut[0], e.x, e.y)
+            bx, by, _ = geo.unit(taut[1], e.x, e.y)
+            det = ax * by - bx * ay
+            if abs(det) > 1e-6:
+                w = self._weight_N
+                return (max(-bx * w / det, 0.0), max(ax * w / det, 0.0))
+        return tuple(0.0 for _ in taut)
+
+    def slack_beyond_stretch_m(self) -> float:
+        """The slack monitor's signal: |encoder length − camera distance + T̂·L/EA| on the taut cables."""
+        taut = self.taut_cables()
+        if not taut:
+            return 0.0
+        e = self.est
+        expected = self.expected_tensions_N(taut)
+        return max(abs(e.slack_m(k) + t * self.geo.length(k, e.x, e.y) * self._per_ea)
+                   for k, t in zip(taut, expected, strict=True))
 
     def taut_cables(self) -> tuple[int, ...]:
         """The cables the present state relies on being taut (checked for slack)."""
@@ -160,7 +211,8 @@ class Program(Scanned):
         spec = self.specs[self.fsm.state]
         if taken is not None:
             self.firings.append(next(f for f in fired if f.event == taken))
-            self.last_monitor = int(taken)
+            if taken <= TaskEvent.PLACED:  # the paper's monitors (1)-(7); OVERLOAD is reported as its fault
+                self.last_monitor = int(taken)
             expected = spec.enter(img) if spec.enter is not None else None
             m = self.cfg.monitors
             self.expected_s = expected if expected is not None else (

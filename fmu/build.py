@@ -3,7 +3,9 @@ validated config, lay out a source-code FMU, compile it with fmpy's CMake build,
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
+import os
 import re
 import shutil
 import tempfile
@@ -197,12 +199,19 @@ def build_fmu(params: Params, out: Path | None = None, quiet: bool = True) -> Pa
                 build_platform_binary(unzipdir, build_dir=build_dir, cmake_options=options)
         except FileNotFoundError as exc:
             raise BuildError(f"cmake not found ({exc}); install cmake (pip install cmake or apt-get)") from None
-        tmp_zip = out.with_suffix(".fmu.tmp")
-        with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
-            for path in sorted(unzipdir.rglob("*")):
-                if path.is_file():
-                    zf.write(path, path.relative_to(unzipdir).as_posix())
-        tmp_zip.replace(out)
+        # a temp file of its own beside the target, renamed over it: a reader sees the old FMU or the new
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        os.close(fd)
+        tmp_zip = Path(tmp_name)
+        tmp_zip.chmod(0o644)  # mkstemp's 0600 would pass to the FMU
+        try:
+            with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
+                for path in sorted(unzipdir.rglob("*")):
+                    if path.is_file():
+                        zf.write(path, path.relative_to(unzipdir).as_posix())
+            tmp_zip.replace(out)
+        finally:
+            tmp_zip.unlink(missing_ok=True)
     return out
 
 
@@ -229,8 +238,18 @@ def is_stale(fmu_path: Path, params: Params) -> bool:
 
 def ensure_fmu(params: Params, path: Path | None = None) -> Path:
     """The FMU at `path` (default build/CableRobotPlant.fmu) built with these parameter defaults,
-    rebuilt when missing or stale."""
+    rebuilt when missing or stale. Concurrent first uses (sweep workers, threads) are safe: the build
+    runs under an exclusive lock on PATH.lock, and whoever gets the lock after another built it finds
+    it fresh and does not build again."""
     path = Path(path or DEFAULT_FMU)
-    if is_stale(path, params):
-        build_fmu(params, path)
+    if not is_stale(path, params):
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)  # per open file: threads of one process exclude each other too
+        try:
+            if is_stale(path, params):
+                build_fmu(params, path)
+        finally:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
     return path

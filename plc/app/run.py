@@ -23,6 +23,7 @@ from plc.record.summary import build_summary, energy_table
 from plc.record.trace import TraceWriter
 from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injections
 from plc.runtime.scan import ScanRuntime, ScanStats
+from plc.studies.executors import Executor
 
 POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held
 PACED_TRACE_ROWS_PER_SCAN = 20  # ≈ 0.4 ms of formatting: a second's rows go out over ~50 scans
@@ -205,8 +206,10 @@ PTP_BASELINES = {
 
 
 def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
-                 sweep_masses: tuple[float, ...] = ()) -> dict:
-    """Swing then PTP (scaled to the swing's task time) on one config; optional payload sweep."""
+                 sweep_masses: tuple[float, ...] = (), executor: Executor | None = None) -> dict:
+    """Swing then PTP (scaled to the swing's task time) on one config; optional payload sweep, on the
+    sweep engine and `executor` (default: in this process)."""
+    from plc.app.study import payload_sweep
     from plc.config.schema import load_config_from_tree
     from plc.record.report import write_comparison
 
@@ -222,27 +225,22 @@ def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
             c = load_config_from_tree(cfg, {"ptp": {"variant": variant}})
             summary = run_cycle(c, "ptp", "fmu", out / name, progress=progress, ptp_total_s=t_ptp).summary
         baselines[name] = {"variant": variant, "description": description, "summary": summary}
-    sweep = []
-    for mass in sweep_masses:
-        c = load_config_from_tree(cfg, {"payload": {"mass": mass}})
-        s = run_cycle(c, "swing", "fmu")
-        p = run_cycle(c, "ptp", "fmu", ptp_total_s=s.summary["task_time_s"]) if s.summary["completed"] else None
-        es, ep = s.summary["energy_J"]["total"], (p.summary["energy_J"]["total"] if p else None)
-        saving = round(100 * (ep - es) / ep, 2) if ep else None  # JSON has no NaN
-        sweep.append({"mass": mass, "swing_J": es, "ptp_J": ep, "savings_percent": saving,
-                      "completed": bool(s.summary["completed"] and p and p.summary["completed"]),
-                      "swing_task_time_s": s.summary["task_time_s"],
-                      "swing_placement_error_mm": s.summary["placement_error_mm"],
-                      "ptp_placement_error_mm": p.summary["placement_error_mm"] if p else None})
-        if progress:
-            print(f"  sweep {mass:g} kg: swing {es:.1f} J, PTP {ep} J, saving {saving} %", file=sys.stderr)
+    sweep = payload_sweep(cfg, sweep_masses, run_cycle, executor, progress) if sweep_masses else []
     return write_comparison(out, cfg, swing.summary, ptp.summary, baselines, sweep)
 
 
 def compare_command(cfg: CellConfig, args) -> int:
+    from plc.app.study import executor_from_args
+    from plc.studies.executors import ExecutorError
+
     out = args.out or Path("runs") / "compare"
     masses = tuple(float(m) for m in args.sweep_masses.split(",") if m.strip()) if args.sweep_masses else ()
-    c = compare_runs(cfg, out, progress=not args.quiet, sweep_masses=masses)
+    try:
+        with executor_from_args(args) as executor:
+            c = compare_runs(cfg, out, progress=not args.quiet, sweep_masses=masses, executor=executor)
+    except ExecutorError as exc:
+        print(f"cablecell: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     print(f"swing {c['swing_total_J']:.1f} J vs PTP {c['ptp_total_J']:.1f} J: saving {c['savings_percent']:.1f} % "
           f"(paper: 723.74 J vs 1054.08 J, 31 %)")
     for row in c["mass_sweep"]:

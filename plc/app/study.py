@@ -206,3 +206,32 @@ def _where(ex: Executor) -> str:
         return "this process (--jobs 1)"
     return f"{d['jobs']} local worker processes"
 
+
+# -- compare's payload sweep ---------------------------------------------------------------------------
+def payload_sweep(cfg: CellConfig, masses: tuple[float, ...], run_cycle: RunCycle, executor: Executor | None = None,
+                  progress: bool = False) -> list[dict]:
+    """compare's mass sweep on the sweep engine: each mass runs the swing, then the PTP at that swing's
+    task time; compare's `mass_sweep` entries. Raises ExecutorError when some point could not be run."""
+    from plc.studies.sweep import Axis, run_sweep
+
+    own = executor is None
+    executor = executor or SerialExecutor()
+    try:
+        result = run_sweep([Axis("payload.mass", tuple(masses))], cfg, "both", point_runner(run_cycle), executor)
+    finally:
+        if own:
+            executor.close()
+    if result.errors:
+        bad = next(r for r in result.rows if str(r["fault"]).startswith("error:"))
+        raise ExecutorError(f"{result.errors} of the payload sweep's points could not be run: {bad['fault']}")
+    entries = []
+    for s, p in zip(result.rows[::2], result.rows[1::2], strict=True):
+        es, ep = s["energy_total_J"], p["energy_total_J"]
+        saving = saving_percent(es, ep) if ep else None  # JSON has no NaN
+        entries.append({"mass": s["payload.mass"], "swing_J": es, "ptp_J": ep, "savings_percent": saving,
+                        "completed": bool(s["completed"] and p["completed"]),
+                        "swing_task_time_s": s["task_time_s"], "swing_placement_error_mm": s["placement_error_mm"],
+                        "ptp_placement_error_mm": p["placement_error_mm"]})
+        if progress:
+            print(f"  sweep {s['payload.mass']:g} kg: swing {es:.1f} J, PTP {ep} J, saving {saving} %", file=sys.stderr)
+    return entries

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from plc.app.verbs import Verb
 from plc.app.verbs.common import add_config_args, config_or_exit
+from plc.app.verbs.parallel import add_executor_args
 
 
 def _args(p: argparse.ArgumentParser) -> None:
@@ -14,6 +15,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--sweep-masses", default="10,14,20,30", metavar="KG,KG,...",
                    help="payload masses for the saving sweep in the report ('' for none)")
+    add_executor_args(p, "payload sweep")
     add_config_args(p)
 
 
@@ -29,5 +31,5 @@ def _run(args: argparse.Namespace) -> int:
 VERB = Verb("compare", "run swing and every PTP baseline on the same config; write the comparison",
             "Runs the swing method, then each PTP baseline scaled to the swing's task time, and writes "
             "comparison.json and report.md (the paper's Tables 1 and 2, ours beside the paper's).", _args, _run,
-            "exit status: 0 both completed, 1 not, 2 bad config or arguments\n"
+            "exit status: 0 both completed, 1 not (or the --dask scheduler unreachable), 2 bad config or arguments\n"
             "example: cablecell compare --out runs/cmp")

@@ -175,7 +175,7 @@ def sweep_command(args: argparse.Namespace, run_cycle: RunCycle) -> int:
     for a in axes:
         n *= len(a.values)
     runs_per_point = 2 if args.controller == "both" else 1
-    print(f"sweep: {n} points × {runs_per_point} run{'s' if runs_per_point > 1 else ''} ({args.controller}) on "
+    print(f"sweep: {_n(n, 'point')} × {_n(runs_per_point, 'run')} ({args.controller}) on "
           f"{_where(executor)}", file=sys.stderr)
     progress = None if args.quiet else ProgressLine(n)
     try:
@@ -190,12 +190,21 @@ def sweep_command(args: argparse.Namespace, run_cycle: RunCycle) -> int:
                   "out": str(out)}
     doc = write_outputs(out, result, base, sweep_args)
     c = doc["counts"]
-    print(f"{c['points']} points, {c['runs']} runs: {c['completed']} completed, {c['faulted']} faulted, "
+    print(f"{_n(c['points'], 'point')}, {_n(c['runs'], 'run')}: {c['completed']} completed, {c['faulted']} faulted, "
           f"{c['infeasible']} infeasible, {c['errors']} not run; {result.wall_s:.1f} s")
     print(f"sweep: {out / 'sweep.csv'}, {out / 'report.md'}")
-    if result.errors or result.executed == 0:
+    if result.executed == 0:
+        print("cablecell: sweep: nothing ran (every point was refused or could not be run)", file=sys.stderr)
+        return EXIT_FAILED
+    if result.errors:
+        print(f"cablecell: sweep: {_n(result.errors, 'point')} could not be run (rows with fault 'error: ...')",
+              file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _n(count: int, word: str) -> str:
+    return f"{count} {word}{'' if count == 1 else 's'}"
 
 
 def _where(ex: Executor) -> str:

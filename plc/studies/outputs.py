@@ -170,7 +170,8 @@ def write_report(path: Path, result: SweepResult, args: dict, plots: list[str]) 
     c = counts(result)
     lines = ["# Sweep", "",
              f"`cablecell sweep {' '.join(args.get('axes', []))} --controller {result.controller}`", "",
-             f"{c['points']} points, {c['runs']} runs: {c['completed']} completed, {c['faulted']} faulted, "
+             f"{c['points']} point{'' if c['points'] == 1 else 's'}, {c['runs']} run{'' if c['runs'] == 1 else 's'}: "
+             f"{c['completed']} completed, {c['faulted']} faulted, "
              f"{c['infeasible']} infeasible, {c['errors']} not run (executor errors). "
              f"Executor: {result.executor.get('kind')} ({_executor_text(result.executor)}), "
              f"{result.wall_s:.1f} s wall.", "",

@@ -279,6 +279,8 @@ def run_sweep(axes: Sequence[Axis], base: CellConfig, controller: str, run_point
     by_index: dict[int, list[dict]] = {}
     errors = failed = 0
     t0 = time.monotonic()
+    if progress:
+        progress(0, 0)
     for index, result in executor.map_unordered(run_point, jobs):
         if isinstance(result, BaseException):
             errors += 1
@@ -289,7 +291,12 @@ def run_sweep(axes: Sequence[Axis], base: CellConfig, controller: str, run_point
         if progress:
             progress(len(by_index), failed)
     rows = [row for i in sorted(by_index) for row in by_index[i]]
-    return SweepResult(list(axes), controller, rows, len(pts), errors, time.monotonic() - t0, executor.describe())
+    wall = time.monotonic() - t0
+    try:
+        described = executor.describe()
+    except Exception as exc:  # e.g. the scheduler went away after the last result
+        described = {"kind": type(executor).__name__, "error": str(exc)}
+    return SweepResult(list(axes), controller, rows, len(pts), errors, wall, described)
 
 
 def value_text(value: Any) -> str:

@@ -115,17 +115,26 @@ def write_plots(out: Path, result: SweepResult) -> list[str]:
         ax_e = fig.add_subplot(2 if has_saving else 1, 1, 1)
         ax_s = fig.add_subplot(2, 1, 2, sharex=ax_e) if has_saving else None
         controllers = ("swing", "ptp") if has_saving else (result.controller,)
+        faulted = False
         for combo in itertools.product(*(a.values for a in others)):
             fixed = dict(zip((a.key for a in others), combo, strict=True))
             label = ", ".join(f"{k}={value_text(v)}" for k, v in fixed.items())
             for ctl in controllers:
-                ys = [_value_at(result.rows, axis.key, v, fixed, ctl, "energy_total_J") for v in axis.values]
-                ax_e.plot(xs, ys, marker="o", linestyle="-" if ctl == "swing" else "--",
-                          label=f"{ctl}{' ' + label if label else ''}")
+                rows = [_row_at(result.rows, axis.key, v, fixed, ctl) for v in axis.values]
+                ys = [_num(r, "energy_total_J") if r and r["completed"] else math.nan for r in rows]
+                line, = ax_e.plot(xs, ys, marker="o", linestyle="-" if ctl == "swing" else "--",
+                                  label=f"{ctl}{' ' + label if label else ''}")
+                bad = [(x, _num(r, "energy_total_J")) for x, r in zip(xs, rows, strict=True)
+                       if r and not r["completed"] and r["energy_total_J"] is not None]
+                if bad:  # a run that ended without completing: its energy is no point on the curve
+                    ax_e.plot(*zip(*bad, strict=True), marker="x", linestyle="none", color=line.get_color())
+                    faulted = True
             if ax_s is not None:
-                ss = [_value_at(result.rows, axis.key, v, fixed, "swing", "savings_percent") for v in axis.values]
+                ss = [_num(_row_at(result.rows, axis.key, v, fixed, "swing"), "savings_percent") for v in axis.values]
                 ax_s.plot(xs, ss, marker="o", label=label or "saving")
         ax_e.set_ylabel("energy (headline) [J]")
+        if faulted:
+            ax_e.plot([], [], marker="x", linestyle="none", color="grey", label="did not complete")
         ax_e.grid(True, alpha=0.3)
         ax_e.legend(fontsize=7)
         last = ax_e
@@ -146,12 +155,16 @@ def write_plots(out: Path, result: SweepResult) -> list[str]:
     return names
 
 
-def _value_at(rows: list[dict], key: str, value: Any, fixed: dict, controller: str, column: str) -> float:
+def _row_at(rows: list[dict], key: str, value: Any, fixed: dict, controller: str) -> dict | None:
     for r in rows:
         if r["controller"] == controller and r[key] == value and all(r[k] == v for k, v in fixed.items()):
-            v = r[column]
-            return float("nan") if v is None else float(v)
-    return float("nan")
+            return r
+    return None
+
+
+def _num(row: dict | None, column: str) -> float:
+    v = None if row is None else row[column]
+    return math.nan if v is None else float(v)
 
 
 # -- report ----------------------------------------------------------------------------------------

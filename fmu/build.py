@@ -1,11 +1,19 @@
 """Build the plant FMU: generate variables.h and modelDescription.xml from fmu/variables.py and the
-validated config, lay out a source-code FMU, compile it with fmpy's CMake build, zip it."""
+validated config, lay out a source-code FMU, compile it with fmpy's CMake build, zip it.
+
+The FMU the verbs use lives in the per-user cache, `$XDG_CACHE_HOME/cablecell/` (default
+`~/.cache/cablecell/`), one directory per hash of the sources it is built from (fmu/src, this file,
+variables.py, the platform): two versions of the sources never share a binary, and nothing depends on
+the working directory or on the package's own directory being writable."""
 
 from __future__ import annotations
 
 import hashlib
+import os
+import platform
 import re
 import shutil
+import sys
 import tempfile
 import zipfile
 from pathlib import Path
@@ -15,10 +23,29 @@ from fmu.variables import VARIABLES, Params, Var
 
 MODEL_IDENTIFIER = "CableRobotPlant"
 SRC_DIR = Path(__file__).resolve().parent / "src"
-REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_FMU = REPO_ROOT / "build" / f"{MODEL_IDENTIFIER}.fmu"
 SOURCES = ("model.c", "fmi2glue.c")
-_INPUTS_OF_BUILD = (*sorted(SRC_DIR.glob("*")), Path(__file__), Path(__file__).with_name("variables.py"))
+_INPUTS_OF_BUILD = (*sorted(SRC_DIR.glob("*.[ch]")), Path(__file__), Path(__file__).with_name("variables.py"))
+
+
+def cache_dir() -> Path:
+    """`$XDG_CACHE_HOME/cablecell` (an absolute XDG_CACHE_HOME only, as the XDG spec says), else
+    `~/.cache/cablecell`."""
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    return (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "cablecell"
+
+
+def sources_hash() -> str:
+    """What the binary is built from: the C sources, the generator (this file, variables.py) and the
+    platform (16 hex digits)."""
+    digest = hashlib.sha256(f"{sys.platform} {platform.machine()}".encode())
+    for path in _INPUTS_OF_BUILD:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def default_fmu_path() -> Path:
+    """Where the verbs keep the FMU: the cache directory of these sources."""
+    return cache_dir() / f"fmu-{sources_hash()}" / f"{MODEL_IDENTIFIER}.fmu"
 
 
 class BuildError(RuntimeError):
@@ -175,7 +202,7 @@ def build_fmu(params: Params, out: Path | None = None, quiet: bool = True) -> Pa
 
     from fmpy.build import build_platform_binary
 
-    out = Path(out or DEFAULT_FMU).resolve()
+    out = Path(out or default_fmu_path()).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="cablecell-fmu-") as tmp:
         unzipdir = Path(tmp) / "fmu"
@@ -197,12 +224,15 @@ def build_fmu(params: Params, out: Path | None = None, quiet: bool = True) -> Pa
                 build_platform_binary(unzipdir, build_dir=build_dir, cmake_options=options)
         except FileNotFoundError as exc:
             raise BuildError(f"cmake not found ({exc}); install cmake (pip install cmake or apt-get)") from None
-        tmp_zip = out.with_suffix(".fmu.tmp")
-        with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
-            for path in sorted(unzipdir.rglob("*")):
-                if path.is_file():
-                    zf.write(path, path.relative_to(unzipdir).as_posix())
-        tmp_zip.replace(out)
+        tmp_zip = out.with_name(f".{out.name}.{os.getpid()}.tmp")  # two processes building at once: each its own
+        try:
+            with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
+                for path in sorted(unzipdir.rglob("*")):
+                    if path.is_file():
+                        zf.write(path, path.relative_to(unzipdir).as_posix())
+            tmp_zip.replace(out)  # a reader sees the old FMU or the new one, never half of one
+        finally:
+            tmp_zip.unlink(missing_ok=True)
     return out
 
 
@@ -228,9 +258,9 @@ def is_stale(fmu_path: Path, params: Params) -> bool:
 
 
 def ensure_fmu(params: Params, path: Path | None = None) -> Path:
-    """The FMU at `path` (default build/CableRobotPlant.fmu) built with these parameter defaults,
+    """The FMU at `path` (default: the cache, default_fmu_path()) built with these parameter defaults,
     rebuilt when missing or stale."""
-    path = Path(path or DEFAULT_FMU)
+    path = Path(path or default_fmu_path())
     if is_stale(path, params):
         build_fmu(params, path)
     return path

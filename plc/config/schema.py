@@ -1,8 +1,10 @@
 """Configuration: YAML files → one validated, frozen tree, loaded once at start-up.
 
-Defaults are config/robot.yaml, config/task.yaml, config/line.yaml (and config/cell.yaml for the
-real cell). `--config FILE` overlays any subset of keys; `--set a.b=v` overrides single values.
-Every error names its dotted key.
+Defaults are config/robot.yaml, config/task.yaml, config/line.yaml and config/cell.yaml: in a source
+tree the top-level config/, in an installed copy the same files shipped as package data
+(plc/config/defaults/, see setup.py). `--config FILE` overlays any subset of keys; `--set a.b=v`
+overrides single values. Every error names its dotted key; a default file that is missing is an
+install error, not a silent gap.
 """
 
 from __future__ import annotations
@@ -15,8 +17,16 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 DEFAULT_FILES = ("robot.yaml", "task.yaml", "line.yaml", "cell.yaml")
+
+
+def _default_config_dir() -> Path:
+    """The shipped defaults (an installed copy: plc/config/defaults/), else the source tree's config/."""
+    packaged = Path(__file__).resolve().parent / "defaults"
+    return packaged if (packaged / DEFAULT_FILES[0]).is_file() else Path(__file__).resolve().parents[2] / "config"
+
+
+CONFIG_DIR = _default_config_dir()
 
 CONTACT_TOLERANCE_M = 0.005  # task.target_x may differ this much from the neighbour-contact position
 Pos = Annotated[float, Field(gt=0)]
@@ -420,11 +430,16 @@ def _apply_override(tree: dict, parts: list[str], value: Any) -> None:
 
 
 def raw_defaults(config_dir: Path = CONFIG_DIR) -> dict:
+    """Every default file merged; each one must be there (a missing one is a broken install or a
+    broken tree, said as such, rather than a `missing key` far from the cause)."""
     tree: dict = {}
     for name in DEFAULT_FILES:
         path = config_dir / name
-        if path.exists():
-            tree = _merge(tree, _read_yaml(path))
+        if not path.is_file():
+            installed = config_dir == Path(__file__).resolve().parent / "defaults"
+            raise ConfigError(str(path), "default config file missing" + (
+                ": the installation is incomplete (reinstall cablecell)" if installed else ""))
+        tree = _merge(tree, _read_yaml(path))
     return tree
 
 

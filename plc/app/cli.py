@@ -4,21 +4,25 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import NoReturn
 
 from plc.app.verbs import verbs
 
 
-def _parser() -> argparse.ArgumentParser:
-    from importlib.metadata import PackageNotFoundError, version
+class _Parser(argparse.ArgumentParser):
+    """A bad argument is one line on stderr and exit status 2 (argparse's default prints the usage too)."""
 
-    try:
-        ver = version("cablecell")
-    except PackageNotFoundError:  # run from a source tree that is not installed
-        ver = "unknown"
-    ap = argparse.ArgumentParser(prog="cablecell", description="Cell controller for a planar cable-driven "
-                                 "pick-and-place robot: the swing method, its PTP baseline, the plant FMU, the line.")
-    ap.add_argument("--version", action="version", version=f"cablecell {ver}")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="VERB")
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    from plc.app.about import package_version
+
+    ap = _Parser(prog="cablecell", description="Cell controller for a planar cable-driven "
+                 "pick-and-place robot: the swing method, its PTP baseline, the plant FMU, the line.")
+    ap.add_argument("--version", action="version", version=f"cablecell {package_version()}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="VERB", parser_class=_Parser)
     for v in verbs():
         p = sub.add_parser(v.name, help=v.help, description=v.description, epilog=v.epilog,
                            formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -241,8 +241,7 @@ def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
 
 def compare_command(cfg: CellConfig, args) -> int:
     out = args.out or Path("runs") / "compare"
-    masses = tuple(float(m) for m in args.sweep_masses.split(",") if m.strip()) if args.sweep_masses else ()
-    c = compare_runs(cfg, out, progress=not args.quiet, sweep_masses=masses)
+    c = compare_runs(cfg, out, progress=not args.quiet, sweep_masses=tuple(args.sweep_masses))
     print(f"swing {c['swing_total_J']:.1f} J vs PTP {c['ptp_total_J']:.1f} J: saving {c['savings_percent']:.1f} % "
           f"(paper: 723.74 J vs 1054.08 J, 31 %)")
     for row in c["mass_sweep"]:

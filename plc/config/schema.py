@@ -135,8 +135,11 @@ class Plant(_Frozen):
     gravity_m_s2: Pos
 
 
+PayloadMass = Annotated[float, Field(gt=0, le=100)]  # [kg] (also what compare --sweep-masses accepts)
+
+
 class Payload(_Frozen):
-    mass: Annotated[float, Field(gt=0, le=100)]
+    mass: PayloadMass
     x0: float
     y0: float
 

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from plc.app.verbs import Verb
+from plc.app.verbs.common import out_file
 
 
 def _args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, metavar="PATH", help="where to write CableRobotPlant.fmu (default build/)")
+    p.add_argument("--out", type=out_file, metavar="PATH",
+                   help="where to write CableRobotPlant.fmu: a file or a directory (default: the per-user cache "
+                        "the other verbs use, $XDG_CACHE_HOME/cablecell or ~/.cache/cablecell)")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -37,6 +39,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 VERB = Verb("build-fmu", "compile the plant FMU from fmu/ sources",
-            "Compiles the plant (a source-code FMI 2.0 Co-Simulation FMU) with fmpy's CMake build. The other "
-            "verbs build it on demand when it is missing or older than its sources.", _args, _run,
+            "Compiles the plant (a source-code FMI 2.0 Co-Simulation FMU) with fmpy's CMake build into the per-user "
+            "cache, one directory per version of the sources. The other verbs build it there on demand when it "
+            "is missing or stale; --out writes a copy elsewhere (e.g. for another FMI importer).", _args, _run,
+            "exit status: 0 built, 1 the build failed (cmake or the C compiler), 2 bad config or arguments\n"
             "example: cablecell build-fmu --out build/CableRobotPlant.fmu")

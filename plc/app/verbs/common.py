@@ -1,9 +1,15 @@
-"""Arguments and steps several verbs share."""
+"""Arguments and steps several verbs share.
+
+The `type=` validators below check an option's value while the command line is parsed, so a bad value
+is one line and exit status 2 before anything runs (argparse turns ArgumentTypeError into that line).
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import tempfile
 from pathlib import Path
 
 from plc.app.exits import EXIT_CONFIG
@@ -19,17 +25,131 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
                    help="override one config value by its dotted path, e.g. payload.mass=25 (repeatable)")
 
 
+# -- type= validators ------------------------------------------------------------------------------
+def _writable_probe(directory: Path) -> str | None:
+    """Why nothing can be created in `directory` (None: it can). A real probe, created and removed at
+    once: permission bits say nothing for root, nor for a read-only mount or /proc."""
+    try:
+        Path(tempfile.mkdtemp(prefix=".cablecell-probe-", dir=directory)).rmdir()
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
+
+
+def _creatable(text: str, path: Path) -> None:
+    """`path` (a directory, existing or to be made with its parents) can be written in."""
+    parent = path
+    while not parent.exists() and parent != parent.parent:  # where the missing directories would be made
+        parent = parent.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: {parent} is not a directory")
+    if (why := _writable_probe(parent)) is not None:
+        raise argparse.ArgumentTypeError(f"{text}: cannot write in {parent} ({why})")
+
+
+def out_dir(text: str) -> Path:
+    """A directory to write into: an existing one, or one that can be made (nothing is made here)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: exists and is not a directory")
+    _creatable(text, path)
+    return path
+
+
+def out_file(text: str) -> Path:
+    """A file to write: a path whose directory exists or can be made, or an existing directory (the
+    verb names the file in it)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    path = Path(text)
+    _creatable(text, path if path.is_dir() else path.parent)
+    return path
+
+
+def run_dir(text: str) -> Path:
+    """An existing run (or compare) directory."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    path = Path(text)
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: no such directory")
+    return path
+
+
+def masses(text: str) -> tuple[float, ...]:
+    """KG,KG,...: payload masses, each one the config accepts as payload.mass ('' for none)."""
+    from pydantic import TypeAdapter, ValidationError
+
+    from plc.config.schema import PayloadMass
+
+    check = TypeAdapter(PayloadMass)
+    out = []
+    for item in (s.strip() for s in text.split(",")):
+        if not item:
+            continue
+        try:
+            value = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item!r} is not a number (kg)") from None
+        try:
+            out.append(check.validate_python(value))
+        except ValidationError as exc:
+            raise argparse.ArgumentTypeError(f"{item!r}: {exc.errors()[0]['msg']} (kg)") from None
+    return tuple(out)
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number above 0")
+    return value
+
+
+def count(text: str) -> int:
+    """A whole number ≥ 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must not be negative")
+    return value
+
+
+def inject_spec(text: str) -> str:
+    """--inject KIND[:WHERE]@T[+DURATION]: its syntax (whether the target can carry it out is checked
+    with the target)."""
+    from plc.runtime.inject import InjectError, parse_injection
+
+    try:
+        parse_injection(text)
+    except InjectError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--inject {text!r}: ")) from None
+    return text
+
+
 def can_log_path(text: str) -> Path:
     """--can-log FILE: the format follows the suffix (python-can); an unknown one is refused here, before
     anything runs."""
     from hw.can_log import CanLogError, check_can_log_path
 
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
     try:
-        return check_can_log_path(Path(text))
+        path = check_can_log_path(Path(text))
     except CanLogError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+    if (why := _writable_probe(path.parent)) is not None:
+        raise argparse.ArgumentTypeError(f"{text}: cannot write in {path.parent} ({why})")
+    return path
 
 
+# -- steps -------------------------------------------------------------------------------------------
 def config_from_args(args: argparse.Namespace) -> CellConfig | None:
     """The validated config, or None after one line on stderr naming the key."""
     try:

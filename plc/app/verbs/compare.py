@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from plc.app.verbs import Verb
-from plc.app.verbs.common import add_config_args, config_or_exit
+from plc.app.verbs.common import add_config_args, config_or_exit, masses, out_dir
 
 
 def _args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default runs/compare)")
+    p.add_argument("--out", type=out_dir, metavar="DIR", help="output directory (default runs/compare)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument("--sweep-masses", default="10,14,20,30", metavar="KG,KG,...",
-                   help="payload masses for the saving sweep in the report ('' for none)")
+    p.add_argument("--sweep-masses", type=masses, default=(10.0, 14.0, 20.0, 30.0), metavar="KG,KG,...",
+                   help="payload masses for the saving sweep in the report, each as payload.mass accepts "
+                        "(default 10,14,20,30; '' for none)")
     add_config_args(p)
 
 

@@ -75,3 +75,8 @@ limits:                       # fault monitors (issue: faults and safety)
   slack_m: 0.030              # [m] |encoder cable length − camera distance| where tension is needed (the drop's bounces reach 22 mm)
   slack_hold_s: 0.050         # [s] ... for this long
   state_timeout_factor: 3.0   # a state lasting longer than this × its expected duration is a fault
+
+run:                          # what `cablecell run` does unless the command line says (a run's config.yaml records it)
+  controller: swing           # swing | ptp (--controller)
+  target: fmu                 # fmu | virtual | hw (--target)
+  inject: []                  # fault injections, e.g. [camera_dropout@6.0+0.5] (--inject)

@@ -58,10 +58,12 @@ class FmuTarget(Target):
         self._cam_frame = -1
         self._cam_t = 0.0
         self._frames = 0
+        self._guid: str | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> None:
         md = read_model_description(str(self.fmu_path))
+        self._guid = md.guid
         self._unzipdir = extract(str(self.fmu_path), unzipdir=tempfile.mkdtemp(prefix="cablecell-plant-"))
         self._slave = slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
                                         modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
@@ -223,6 +225,9 @@ class FmuTarget(Target):
 
     def truth(self) -> dict[str, float]:
         return dict(zip(self.truth_names(), self.truth_row(), strict=True))
+
+    def plant_guid(self) -> str | None:
+        return self._guid
 
     def io_counters(self) -> dict[str, int]:
         return {"can_tx": 0, "can_rx": 0, "ads_round_trips": 0, "camera_frames": self._frames}

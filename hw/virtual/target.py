@@ -63,6 +63,11 @@ class VirtualCellTarget(CellTarget):
         if self.virtual is not None and (err := self.virtual.error) is not None:
             raise TargetError(f"virtual cell plant failed: {err}", FaultCode.PLANT)
 
+    def plant_guid(self) -> str | None:
+        from fmu.build import built_guid
+
+        return built_guid(self._fmu_path)
+
     def truth_names(self) -> tuple[str, ...]:
         return self.virtual.truth_names() if self.virtual is not None else ()
 

@@ -1,24 +1,25 @@
 """What the CLI verbs do: build the target and program from the config, run the scan, write the
-run directory (summary.json, trace.csv, report.md, plots)."""
+run directory (config.yaml, summary.json, trace.csv, report.md, plots)."""
 
 from __future__ import annotations
 
 import sys
 import time
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from enum import IntEnum
 from pathlib import Path
 
 from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_FAULT, EXIT_OK
 from plc.app.registry import make_program, make_target
-from plc.config.schema import CellConfig
+from plc.config.schema import CellConfig, dump_config, load_config_from_tree
 from plc.core.faults import FaultCode
 from plc.core.scanned import Scanned
 from plc.core.target import Target, TargetError
 from plc.program.frame import Program
 from plc.program.fsm import TaskState
 from plc.record.energy import EnergyMeter
-from plc.record.files import write_json_atomic
+from plc.record.files import write_json_atomic, write_text_atomic
 from plc.record.summary import build_summary, energy_table
 from plc.record.trace import TraceWriter
 from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injections
@@ -72,18 +73,41 @@ class Progress:
             self.stream.flush()
 
 
+def resolved_config(cfg: CellConfig, controller: str, target_kind: str, injections: list[Injection] | tuple = (),
+                    ptp_total_s: float | None = None) -> CellConfig:
+    """The config as the run uses it: values, not symbols (a PTP's total time as the number its profiles
+    were scaled to), and the run: section naming what ran. Written as the run's config.yaml, it runs the
+    same cycle again, with no swing reference run for a PTP."""
+    tree: dict = {"run": {"controller": controller, "target": target_kind,
+                          "inject": [i.spec for i in injections]}}
+    if controller == "ptp" and ptp_total_s is not None:
+        tree["ptp"] = {"total_time_s": ptp_total_s}
+    return load_config_from_tree(cfg, tree)
+
+
+CONFIG_HEADER = ("# The complete resolved config of this run (cablecell {version}): every value as the run used it.\n"
+                 "# `cablecell run --config THIS_FILE` runs it again (trace.csv bit for bit on the fmu target);\n"
+                 "# the run: section names the controller, target and injections, used unless the command line "
+                 "names them.\n")
+
+
 def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fmu", out_dir: Path | None = None,
               injections: list[Injection] | tuple = (), progress: bool = False, can_log: Path | None = None,
               ptp_total_s: float | None = None, target: Target | None = None) -> RunResult:
     """One pick-and-place cycle; writes the run directory when out_dir is given."""
+    from plc.app.about import package_version
+
     cfg = scan_config_for(cfg, target_kind, quiet=not progress)
     own_target = target is None
     target = target or make_target(cfg, target_kind, can_log)
     check_injections(list(injections), target.name)
     program = make_program(cfg, controller, ptp_total_s)
     meter = EnergyMeter(cfg, paced=not target.simulated_time)
+    version = package_version()
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
+        resolved = resolved_config(cfg, controller, target.name, injections, ptp_total_s)
+        write_text_atomic(out_dir / "config.yaml", CONFIG_HEADER.format(version=version) + dump_config(resolved))
     try:
         if own_target:
             try:
@@ -102,6 +126,7 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
         runtime = ScanRuntime(target, program, meter, trace, cfg.scan.period_s,
                               watchdog_overruns=cfg.scan.watchdog_overruns, hooks=[injector], progress=bar)
         fault_seen: list[float] = []
+        start_time_utc = datetime.now(UTC).isoformat(timespec="microseconds")  # lines up CAN logs; not in the trace
 
         def until(p: Scanned) -> bool:
             if p.state == TaskState.FAULT:
@@ -116,8 +141,9 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
             trace.close()  # whatever happened, what was scanned is on disk
         if bar:
             bar.done()
+        provenance = {"version": version, "fmu_guid": target.plant_guid(), "start_time_utc": start_time_utc}
         summary = build_summary(cfg, controller, target, program, meter, stats, trace, injector,
-                                target_failed=runtime.target_error is not None)
+                                target_failed=runtime.target_error is not None, provenance=provenance)
         if runtime.target_error is not None:
             summary["target_error"] = str(runtime.target_error)
     finally:
@@ -133,14 +159,17 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
 
 
 def run_command(cfg: CellConfig, args) -> int:
+    # the command line, else the config's run: section (a run directory's config.yaml records it)
+    controller = args.controller or cfg.run.controller
+    target_kind = args.target or cfg.run.target
     try:
-        injections = parse_injections(args.inject, args.target)
+        injections = parse_injections(args.inject if args.inject is not None else cfg.run.inject, target_kind)
     except InjectError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    out = args.out or Path("runs") / f"{args.controller}-{args.target}"
+    out = args.out or Path("runs") / f"{controller}-{target_kind}"
     ptp_total = None
-    if args.controller == "ptp":
+    if controller == "ptp":
         from plc.methods.ptp import PtpError
 
         try:
@@ -150,7 +179,7 @@ def run_command(cfg: CellConfig, args) -> int:
             print(f"cablecell: PTP baseline not possible on this config: {exc}", file=sys.stderr)
             return EXIT_FAILED
     try:
-        result = run_cycle(cfg, args.controller, args.target, out, injections, progress=not args.quiet,
+        result = run_cycle(cfg, controller, target_kind, out, injections, progress=not args.quiet,
                            can_log=args.can_log, ptp_total_s=ptp_total)
     except InjectError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
@@ -174,8 +203,6 @@ def run_command(cfg: CellConfig, args) -> int:
 def scan_config_for(cfg: CellConfig, target_kind: str, quiet: bool = True) -> CellConfig:
     """The virtual cell scans at cell.virtual.scan_period_s (its Python protocol stack cannot hold
     1 ms on a small VM); every other target keeps scan.period_s."""
-    from plc.config.schema import load_config_from_tree
-
     if target_kind != "virtual" or cfg.cell.virtual.scan_period_s == cfg.scan.period_s:
         return cfg
     if not quiet:
@@ -207,7 +234,6 @@ PTP_BASELINES = {
 def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
                  sweep_masses: tuple[float, ...] = ()) -> dict:
     """Swing then PTP (scaled to the swing's task time) on one config; optional payload sweep."""
-    from plc.config.schema import load_config_from_tree
     from plc.record.report import write_comparison
 
     out.mkdir(parents=True, exist_ok=True)

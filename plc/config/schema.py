@@ -315,6 +315,15 @@ class CellIo(_Frozen):
     virtual: VirtualCellConfig = VirtualCellConfig()
 
 
+class RunSection(_Frozen):
+    """What `cablecell run` does when the command line does not say: a run directory's config.yaml records
+    the controller, target and injections it ran with, so `run --config RUN/config.yaml` repeats it."""
+
+    controller: Literal["swing", "ptp"] = "swing"
+    target: Literal["fmu", "virtual", "hw"] = "fmu"
+    inject: tuple[str, ...] = ()  # --inject specs (KIND[:WHERE]@T[+DURATION]), checked where they are parsed
+
+
 class CellConfig(_Frozen):
     """The whole validated configuration."""
 
@@ -335,6 +344,7 @@ class CellConfig(_Frozen):
     limits: Limits
     line: Line
     cell: CellIo = CellIo()  # real-cell I/O map (config/cell.yaml)
+    run: RunSection = RunSection()  # `cablecell run`'s controller, target and injections (a run's config.yaml)
 
     @model_validator(mode="after")
     def _scenario_is_consistent(self) -> CellConfig:
@@ -465,6 +475,20 @@ def load_config(
 def load_config_from_tree(cfg: CellConfig, overlay: dict) -> CellConfig:
     """A validated copy of `cfg` with `overlay` merged in (e.g. a sweep's payload mass)."""
     return validate(_merge(cfg.model_dump(mode="python"), overlay))
+
+
+class _Dumper(yaml.SafeDumper):
+    """Lists of scalars (the coordinate pairs) on one line, as the config files write them."""
+
+
+_Dumper.add_representer(list, lambda d, v: d.represent_sequence(
+    "tag:yaml.org,2002:seq", v, flow_style=not any(isinstance(x, dict | list) for x in v)))
+
+
+def dump_config(cfg: CellConfig) -> str:
+    """The whole config as YAML that load_config reads back to an equal config: every key, the values as
+    validated (floats in their shortest exact text)."""
+    return yaml.dump(cfg.model_dump(mode="json"), Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=120)
 
 
 def validate(tree: dict) -> CellConfig:

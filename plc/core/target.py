@@ -58,6 +58,10 @@ class Target(ABC):
         """The truth values in truth_names() order, for the trace (simulated targets)."""
         return ()
 
+    def plant_guid(self) -> str | None:
+        """The GUID of the plant model behind this target (the FMU's modelDescription); None on the real cell."""
+        return None
+
     def io_counters(self) -> dict[str, int]:
         """Protocol traffic: can_tx, can_rx, ads_round_trips, camera_frames."""
         return {"can_tx": 0, "can_rx": 0, "ads_round_trips": 0, "camera_frames": 0}

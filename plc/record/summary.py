@@ -29,7 +29,9 @@ def _truth_series(trace: TraceWriter, name: str) -> list[float]:
 
 
 def build_summary(cfg: CellConfig, controller: str, target: Target, program: Program, meter: EnergyMeter,
-                  stats: ScanStats, trace: TraceWriter, injector: Injector, target_failed: bool = False) -> dict:
+                  stats: ScanStats, trace: TraceWriter, injector: Injector, target_failed: bool = False,
+                  provenance: dict | None = None) -> dict:
+    """`provenance`: what produced the run (version, fmu_guid, start_time_utc), placed after the target."""
     period = cfg.scan.period_s
     order = [int(f.event) for f in program.firings]
     terminal, supply = meter.phase_table(order), meter.phase_table(order, supply=True)
@@ -86,6 +88,7 @@ def build_summary(cfg: CellConfig, controller: str, target: Target, program: Pro
     summary = {
         "controller": controller,
         "target": target.name,
+        **(provenance or {}),
         "completed": program.completed,
         "sim_time_s": round(t_end, 6),
         "task_time_s": round(task_time, 4) if task_time is not None else None,

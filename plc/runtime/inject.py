@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import time
 from dataclasses import dataclass
+from decimal import Decimal
 
 from plc.core.images import MOTORS
 from plc.core.target import Target
@@ -32,6 +33,14 @@ class Injection:
     @property
     def label(self) -> str:
         return f"{self.kind}:{self.where}" if self.where else self.kind
+
+    @property
+    def spec(self) -> str:
+        """The `--inject` text that parses back to this injection (times exact, never in e-notation)."""
+        def num(v: float) -> str:
+            return format(Decimal(repr(v)), "f")
+
+        return f"{self.label}@{num(self.t_s)}" + (f"+{num(self.duration_s)}" if self.duration_s is not None else "")
 
 
 def parse_injection(text: str) -> Injection:

@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from plc.app.verbs import Verb
-from plc.app.verbs.common import EXIT_CODES, add_config_args, can_log_path, config_or_exit
+from plc.app.verbs.common import EXIT_CODES, add_config_args, can_log_path, config_or_exit, inject_spec, out_dir
 
 
 def _args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--controller", choices=("swing", "ptp"), default="swing", help="the method (default swing)")
-    p.add_argument("--target", choices=("fmu", "virtual", "hw"), default="fmu",
-                   help="the plant FMU (default), the virtual cell (real protocols against emulators) or the real cell")
-    p.add_argument("--out", type=Path, metavar="DIR", help="run directory (default runs/<controller>-<target>)")
-    p.add_argument("--inject", action="append", default=[], metavar="KIND[:WHERE]@T[+DURATION]",
-                   help="inject a fault at cell time T, e.g. camera_dropout@6.0+0.5 (repeatable)")
+    p.add_argument("--controller", choices=("swing", "ptp"),
+                   help="the method (default: the config's run.controller, swing)")
+    p.add_argument("--target", choices=("fmu", "virtual", "hw"),
+                   help="the plant FMU, the virtual cell (real protocols against emulators) or the real cell "
+                        "(default: the config's run.target, fmu)")
+    p.add_argument("--out", type=out_dir, metavar="DIR", help="run directory (default runs/<controller>-<target>)")
+    p.add_argument("--inject", action="append", type=inject_spec, metavar="KIND[:WHERE]@T[+DURATION]",
+                   help="inject a fault at cell time T, e.g. camera_dropout@6.0+0.5 (repeatable; default: the "
+                        "config's run.inject, none)")
     p.add_argument("--can-log", type=can_log_path, metavar="FILE",
                    help="record every CAN frame (virtual/hw); format from the suffix: .log, .asc, .blf")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -33,5 +35,8 @@ def _run(args: argparse.Namespace) -> int:
 
 VERB = Verb("run", "one pick-and-place cycle; writes a run directory",
             "Runs one cycle of the swing method or the PTP baseline and writes summary.json, trace.csv, "
-            "report.md and plots into the run directory.", _args, _run,
-            f"{EXIT_CODES}\nexample: cablecell run --controller ptp --set payload.mass=25 --out runs/ptp25")
+            "config.yaml (the complete resolved config, with a run: section naming the controller, target and "
+            "injections), report.md and plots into the run directory. `--config RUN/config.yaml` runs it again, "
+            "trace.csv bit for bit.", _args, _run,
+            f"{EXIT_CODES}\nexample: cablecell run --controller ptp --set payload.mass=25 --out runs/ptp25\n"
+            "         cablecell run --config runs/ptp25/config.yaml --out runs/again")

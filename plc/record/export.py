@@ -1,8 +1,6 @@
 """`cablecell export RUN_DIR --format parquet|mdf4 [--out FILE]`: a run's trace.csv with its units, in the
 formats test and automotive engineers open traces with.
 
-(To move to plc/record/export.py with the plc/ restructure.)
-
 - parquet (pyarrow; pandas, polars, DuckDB): one row per scan, every trace column; each field carries
   `{"unit": ...}` as field metadata (plus the FMU's description where the column is an FMU variable, and
   the value names of the state and drive-mode codes); the file metadata holds the run's summary basics
@@ -11,24 +9,22 @@ formats test and automotive engineers open traces with.
   other column a channel with its unit and description; state and drive modes carry a value-to-text
   table so the GUI shows LIFT, SWING, ... over the raw code; the header comment holds the summary basics.
 
-Values are exactly the CSV's: a column whose every value is an integer literal (state, monitor, flags,
-modes, the camera frame counter) is int64, every other column float64 read by float() — the trace
-writer writes repr(), so each float comes back bit for bit. A run killed mid-write may end in a
-partial line: it is dropped (and said so in the metadata); a malformed line anywhere else is an error.
+Values are exactly the CSV's, read back by plc.record.trace.read_trace (int64 columns where every value
+is an integer literal, float64 bit for bit otherwise; a killed run's partial last line is dropped and
+said so in the metadata).
 """
 
 from __future__ import annotations
 
 import contextlib
-import csv
 import json
 import os
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
+from plc.record.trace import Trace, TraceError, read_trace
 from plc.record.units import UnitError, column_unit
 
 FORMATS = {"parquet": ".parquet", "mdf4": ".mf4"}  # format → default suffix (RUN_DIR/trace.<suffix>)
@@ -41,17 +37,6 @@ START_TIME_KEYS = ("start_time_utc", "started_utc", "start_time")
 
 class ExportError(ValueError):
     """The export cannot be made (bad run directory, format or output path); the message is one line."""
-
-
-@dataclass
-class Trace:
-    columns: tuple[str, ...]
-    data: dict[str, np.ndarray]  # column → int64 or float64 array, one value per scan
-    dropped_partial_row: bool = False
-
-    @property
-    def rows(self) -> int:
-        return len(self.data[self.columns[0]]) if self.columns else 0
 
 
 def export_run(run_dir: Path, fmt: str, out: Path | None = None) -> Path:
@@ -69,7 +54,10 @@ def export_run(run_dir: Path, fmt: str, out: Path | None = None) -> Path:
         raise ExportError(f"{run_dir}: no trace.csv, not a run directory{hint}")
     out = Path(out) if out is not None else run_dir / f"trace{FORMATS[fmt]}"
     _check_out(out, fmt)
-    trace = read_trace(trace_path)
+    try:
+        trace = read_trace(trace_path)
+    except TraceError as exc:
+        raise ExportError(str(exc)) from None
     try:
         units = {c: column_unit(c) for c in trace.columns}
     except UnitError as exc:
@@ -102,52 +90,6 @@ def _check_out(out: Path, fmt: str) -> None:
         raise ExportError(f"--out {out}: an MDF4 file must end in .mf4")
 
 
-def read_trace(path: Path) -> Trace:
-    """trace.csv → columns of int64 / float64, exactly the CSV's values."""
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ExportError(f"cannot read {path}: {exc}") from None
-    lines = text.split("\n")
-    complete = text.endswith("\n")
-    if complete:
-        lines.pop()  # the empty string after the last newline
-    if not lines or not lines[0]:
-        raise ExportError(f"{path}: empty, no header")
-    rows = list(csv.reader(lines))
-    header = tuple(rows.pop(0))
-    if len(set(header)) != len(header):
-        raise ExportError(f"{path}: duplicate column names in the header")
-    if "t" not in header:
-        raise ExportError(f"{path}: no time column 't' in the header")
-    dropped = False
-    if rows and not complete and len(rows[-1]) != len(header):
-        rows.pop()  # a run killed while writing: the last line stops part way
-        dropped = True
-    for i, row in enumerate(rows):
-        if len(row) != len(header):
-            raise ExportError(f"{path} line {i + 2}: {len(row)} values, the header has {len(header)}")
-    if not rows:
-        raise ExportError(f"{path}: no scans recorded")
-    data = {name: _column(path, name, values) for name, values in zip(header, zip(*rows, strict=True), strict=True)}
-    return Trace(header, data, dropped)
-
-
-def _column(path: Path, name: str, values: tuple[str, ...]) -> np.ndarray:
-    n = len(values)
-    with contextlib.suppress(ValueError, OverflowError):
-        return np.fromiter(map(int, values), dtype=np.int64, count=n)
-    try:
-        return np.fromiter(map(float, values), dtype=np.float64, count=n)
-    except ValueError:
-        for i, v in enumerate(values):
-            try:
-                float(v)
-            except ValueError:
-                raise ExportError(f"{path} line {i + 2}, column {name!r}: not a number: {v!r}") from None
-        raise
-
-
 def _read_summary(run_dir: Path) -> dict | None:
     """summary.json, or None when the run did not get to write one (killed): the trace still exports."""
     path = run_dir / "summary.json"
@@ -164,7 +106,7 @@ def _read_summary(run_dir: Path) -> dict | None:
 
 def _basics(summary: dict | None, trace: Trace) -> dict[str, str]:
     """The run's basics as string key/values (file metadata of both formats)."""
-    meta: dict[str, str] = {"producer": "cablecell export", "source": "trace.csv", "rows": str(trace.rows)}
+    meta: dict[str, str] = {"producer": "cablecell export", "source": "trace.csv", "rows": str(trace.scans)}
     if trace.dropped_partial_row:
         meta["dropped_partial_row"] = "true"
     if summary is None:

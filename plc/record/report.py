@@ -1,4 +1,7 @@
-"""Run and comparison reports: report.md with the paper's table layout, and the PNG plots."""
+"""Run and comparison reports: report.md with the paper's table layout, and the PNG plots.
+
+Everything here is drawn from summary.json (comparison.json) and the trace, so recreate_report() makes
+them again from a run or compare directory without running anything."""
 
 from __future__ import annotations
 
@@ -7,7 +10,7 @@ import json
 from pathlib import Path
 
 from plc.core.images import MOTORS
-from plc.record.trace import TraceWriter
+from plc.record.trace import Columns, TraceError, read_trace
 
 PHASES_SWING = ("1-2", "2-3", "3-4", "4-5", "5-6", "6-7")
 PHASES_PTP = ("1-2", "2-3", "3-5", "5-6", "6-7")
@@ -49,13 +52,13 @@ def _plt():
     return plt
 
 
-def _xy(trace: TraceWriter) -> tuple[list[float], list[float], str]:
+def _xy(trace: Columns) -> tuple[list[float], list[float], str]:
     if "truth.x" in trace.columns:
         return trace.column("truth.x"), trace.column("truth.y"), "plant ground truth"
     return trace.column("camera.x"), trace.column("camera.y"), "camera"
 
 
-def plot_trajectory(ax, summary: dict, trace: TraceWriter, title: str) -> None:
+def plot_trajectory(ax, summary: dict, trace: Columns, title: str) -> None:
     from matplotlib.patches import Rectangle
 
     x, y, src = _xy(trace)
@@ -80,7 +83,7 @@ def plot_trajectory(ax, summary: dict, trace: TraceWriter, title: str) -> None:
     ax.legend(fontsize=7, loc="upper left")
 
 
-def _cumulative_energy(trace: TraceWriter, period: float) -> dict[str, list[float]]:
+def _cumulative_energy(trace: Columns, period: float) -> dict[str, list[float]]:
     out = {}
     for m in MOTORS:
         acc, series = 0.0, []
@@ -92,7 +95,7 @@ def _cumulative_energy(trace: TraceWriter, period: float) -> dict[str, list[floa
     return out
 
 
-def plot_energy(ax, summary: dict, trace: TraceWriter, title: str) -> None:
+def plot_energy(ax, summary: dict, trace: Columns, title: str) -> None:
     t = trace.column("t")
     cum = _cumulative_energy(trace, summary["scan_period_s"])
     total = [a + b + c for a, b, c in zip(cum["top"], cum["left"], cum["right"], strict=True)]
@@ -108,7 +111,7 @@ def plot_energy(ax, summary: dict, trace: TraceWriter, title: str) -> None:
     ax.legend(fontsize=7)
 
 
-def plot_brakes(ax, summary: dict, trace: TraceWriter, title: str) -> None:
+def plot_brakes(ax, summary: dict, trace: Columns, title: str) -> None:
     t = trace.column("t")
     for k, m in enumerate(MOTORS):
         coil = trace.column(f"{m}.brake_coil")
@@ -122,7 +125,7 @@ def plot_brakes(ax, summary: dict, trace: TraceWriter, title: str) -> None:
     ax.legend(fontsize=7, loc="upper right")
 
 
-def write_run_plots(out_dir: Path, summary: dict, trace: TraceWriter) -> list[str]:
+def write_run_plots(out_dir: Path, summary: dict, trace: Columns) -> list[str]:
     plt = _plt()
     label = f"{summary['controller']} on {summary['target']}"
     files = []
@@ -142,7 +145,7 @@ def _fmt(v: float | None) -> str:
     return "—" if v is None else f"{v:.2f}"
 
 
-def write_run_report(out_dir: Path, summary: dict, trace: TraceWriter) -> None:
+def write_run_report(out_dir: Path, summary: dict, trace: Columns) -> None:
     plots = write_run_plots(out_dir, summary, trace)
     s, e = summary, summary["energy_J"]
     keys = _phases(s)
@@ -219,11 +222,8 @@ def write_comparison(out: Path, cfg, swing: dict, ptp: dict, baselines: dict[str
 
 def _comparison_plots(out: Path) -> None:
     plt = _plt()
-    runs = {}
-    for name in ("swing", "ptp"):
-        tr = TraceWriter(None, (), 1)
-        tr.columns, tr.rows = _read_trace(out / name / "trace.csv")
-        runs[name] = (json.loads((out / name / "summary.json").read_text()), tr)
+    runs = {name: (json.loads((out / name / "summary.json").read_text()), read_trace(out / name / "trace.csv"))
+            for name in ("swing", "ptp")}
     for fname, fn in (("trajectories.png", plot_trajectory), ("energy.png", plot_energy), ("brakes.png", plot_brakes)):
         fig, axes = plt.subplots(1, 2, figsize=(14, 5))
         for ax, name in zip(axes, ("swing", "ptp"), strict=True):
@@ -232,13 +232,6 @@ def _comparison_plots(out: Path) -> None:
         fig.tight_layout()
         fig.savefig(out / fname, dpi=100)
         plt.close(fig)
-
-
-def _read_trace(path: Path) -> tuple[tuple[str, ...], list[tuple]]:
-    with open(path) as fh:
-        cols = tuple(fh.readline().strip().split(","))
-        rows = [tuple(float(v) for v in line.split(",")) for line in fh]
-    return cols, rows
 
 
 def _differences_markdown(sw: dict, pt: dict) -> list[str]:
@@ -372,3 +365,59 @@ def _comparison_markdown(c: dict) -> str:
     lines += ["## Plots", "", "![trajectories](trajectories.png)", "", "![energy](energy.png)", "",
               "![brakes](brakes.png)", ""]
     return "\n".join(lines)
+
+
+# -- again, from the files -------------------------------------------------------------------------
+class ReportError(ValueError):
+    """The directory holds no run (or comparison) to report on; the message is one line."""
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ReportError(f"{path}: missing") from None
+    except (OSError, ValueError) as exc:
+        raise ReportError(f"{path}: not readable JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ReportError(f"{path}: not a JSON object")
+    return data
+
+
+def recreate_run_report(run_dir: Path) -> list[Path]:
+    """report.md and the plots of a run directory, again from its summary.json and trace.csv."""
+    summary = _read_json(run_dir / "summary.json")
+    try:
+        trace = read_trace(run_dir / "trace.csv")
+    except TraceError as exc:
+        raise ReportError(str(exc)) from None
+    write_run_report(run_dir, summary, trace)
+    return [run_dir / "report.md", *(run_dir / name for name in ("trajectory.png", "energy.png", "brakes.png"))]
+
+
+def recreate_report(run_dir: Path) -> list[Path]:
+    """report.md and the plots of a run directory, or of a compare directory (it holds comparison.json):
+    then each run's in it (swing/, ptp/, the other baselines) and the comparison's own. Nothing is run."""
+    if not run_dir.is_dir():
+        raise ReportError(f"{run_dir}: no such directory")
+    comparison_path = run_dir / "comparison.json"
+    if not comparison_path.is_file():
+        if not (run_dir / "summary.json").is_file():
+            raise ReportError(f"{run_dir}: neither a run directory (summary.json) nor a compare directory "
+                              "(comparison.json)")
+        return recreate_run_report(run_dir)
+    comparison = _read_json(comparison_path)
+    written: list[Path] = []
+    for sub in sorted(p for p in run_dir.iterdir() if (p / "summary.json").is_file()):
+        written += recreate_run_report(sub)
+    for name in ("swing", "ptp"):
+        if not (run_dir / name / "trace.csv").is_file():
+            raise ReportError(f"{run_dir / name}: no trace.csv for the comparison's plots")
+    try:
+        _comparison_plots(run_dir)
+        (run_dir / "report.md").write_text(_comparison_markdown(comparison))
+    except TraceError as exc:
+        raise ReportError(str(exc)) from None
+    except (KeyError, TypeError) as exc:
+        raise ReportError(f"{comparison_path}: not a comparison this version can report on ({exc!r})") from None
+    return [*written, run_dir / "report.md", *(run_dir / n for n in ("trajectories.png", "energy.png", "brakes.png"))]

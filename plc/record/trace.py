@@ -3,17 +3,36 @@
 Rows are captured in memory during the scan (a tuple append) and written out in blocks; floats
 are written with repr(), the shortest text that reads back bit for bit, so the same config gives
 the same file. Pending rows are written and fsync'd at least every `flush_every_s` of wall time, so a killed run
-leaves a readable trace.
+leaves a readable trace. read_trace() reads a trace.csv back (report, export, replay).
 """
 
 from __future__ import annotations
 
+import contextlib
+import csv
 import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
+
+import numpy as np
 
 from plc.core.images import INPUT_COLUMNS, OUTPUT_COLUMNS, InputImage, OutputImage, input_row, output_row
+
+
+class Columns(Protocol):
+    """A trace by column: the writer's, or one read back from trace.csv (what reports and plots need)."""
+
+    columns: tuple[str, ...]
+
+    def column(self, name: str) -> list: ...
+
+
+def format_values(values: tuple) -> list[str]:
+    """Each value as the writer writes it in a row (repr: the shortest text that reads back exactly)."""
+    return (",".join(["%r"] * len(values)) % values).split(",")
 
 
 class TraceWriter:
@@ -79,11 +98,6 @@ class TraceWriter:
             self._rows.extend(flat(r) for r in self._raw[len(self._rows):])
         return self._rows
 
-    @rows.setter
-    def rows(self, rows: list[tuple]) -> None:  # a trace read back from trace.csv
-        self._rows = list(rows)
-        self._raw = [()] * len(self._rows)
-
     def flush(self) -> None:
         """Write every pending row and fsync."""
         if self._fh is None:
@@ -102,3 +116,75 @@ class TraceWriter:
     def column(self, name: str) -> list:
         i = self.columns.index(name)
         return [r[i] for r in self.rows]
+
+
+# -- reading back ----------------------------------------------------------------------------------
+class TraceError(ValueError):
+    """trace.csv cannot be read back; the message is one line naming the file (and line)."""
+
+
+@dataclass
+class Trace:
+    """A trace.csv read back: every column as int64 (every value an integer literal: state, monitor,
+    flags, modes, the frame counter) or float64 (read by float(): the writer's repr comes back bit for
+    bit); `text` holds the cells as written, when asked for."""
+
+    columns: tuple[str, ...]
+    data: dict[str, np.ndarray]  # column → one value per scan
+    dropped_partial_row: bool = False  # a killed run's last line stopped part way and was dropped
+    text: list[list[str]] | None = None
+
+    @property
+    def scans(self) -> int:
+        return len(self.data[self.columns[0]]) if self.columns else 0
+
+    def column(self, name: str) -> list:
+        return self.data[name].tolist()  # Python ints and floats, the values as recorded
+
+
+def read_trace(path: Path, keep_text: bool = False) -> Trace:
+    """trace.csv → columns of int64 / float64, exactly the CSV's values (and its cells as text with
+    keep_text). A partial last line (a run killed while writing) is dropped; a malformed line anywhere
+    else is a TraceError."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TraceError(f"cannot read {path}: {exc}") from None
+    lines = text.split("\n")
+    complete = text.endswith("\n")
+    if complete:
+        lines.pop()  # the empty string after the last newline
+    if not lines or not lines[0]:
+        raise TraceError(f"{path}: empty, no header")
+    rows = list(csv.reader(lines))
+    header = tuple(rows.pop(0))
+    if len(set(header)) != len(header):
+        raise TraceError(f"{path}: duplicate column names in the header")
+    if "t" not in header:
+        raise TraceError(f"{path}: no time column 't' in the header")
+    dropped = False
+    if rows and not complete and len(rows[-1]) != len(header):
+        rows.pop()  # a run killed while writing: the last line stops part way
+        dropped = True
+    for i, row in enumerate(rows):
+        if len(row) != len(header):
+            raise TraceError(f"{path} line {i + 2}: {len(row)} values, the header has {len(header)}")
+    if not rows:
+        raise TraceError(f"{path}: no scans recorded")
+    data = {name: _column(path, name, values) for name, values in zip(header, zip(*rows, strict=True), strict=True)}
+    return Trace(header, data, dropped, rows if keep_text else None)
+
+
+def _column(path: Path, name: str, values: tuple[str, ...]) -> np.ndarray:
+    n = len(values)
+    with contextlib.suppress(ValueError, OverflowError):
+        return np.fromiter(map(int, values), dtype=np.int64, count=n)
+    try:
+        return np.fromiter(map(float, values), dtype=np.float64, count=n)
+    except ValueError:
+        for i, v in enumerate(values):
+            try:
+                float(v)
+            except ValueError:
+                raise TraceError(f"{path} line {i + 2}, column {name!r}: not a number: {v!r}") from None
+        raise

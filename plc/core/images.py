@@ -89,6 +89,15 @@ def input_row(img: InputImage) -> tuple:
     )
 
 
+def input_image(row: tuple) -> InputImage:
+    """The input image from its INPUT_COLUMNS values (input_row's inverse, e.g. a trace row read back).
+    The columns do not hold the telemetry ages, the drives' fault flags or an I/O fault code: they come
+    back as fresh telemetry, no fault."""
+    (t, ta, ts, tc, tv, tp, tb, la, ls, lc, lv, lp, lb, ra, rs, rc, rv, rp, rb, cx, cy, cf, cage) = row
+    return InputImage(t, MotorFeedback(ta, ts, tc, tv, tp, bool(tb)), MotorFeedback(la, ls, lc, lv, lp, bool(lb)),
+                      MotorFeedback(ra, rs, rc, rv, rp, bool(rb)), cx, cy, cf, cage)
+
+
 def output_row(out: OutputImage) -> tuple:
     t, l, r = out.top, out.left, out.right
     return (

@@ -23,7 +23,7 @@ class Verb:
     epilog: str = ""
 
 
-MODULES = ("build_fmu", "run", "compare", "serve", "report", "export")
+MODULES = ("build_fmu", "run", "compare", "serve", "report", "export", "replay")
 
 
 def verbs() -> list[Verb]:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+import textwrap
 from typing import NoReturn
 
 from plc.app.verbs import verbs
@@ -24,7 +26,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"cablecell {package_version()}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="VERB", parser_class=_Parser)
     for v in verbs():
-        p = sub.add_parser(v.name, help=v.help, description=v.description, epilog=v.epilog,
+        # the description wrapped as argparse wraps the options; the epilog (exit codes, examples) as written
+        width = max(40, min(shutil.get_terminal_size().columns - 2, 100))
+        p = sub.add_parser(v.name, help=v.help, description=textwrap.fill(v.description, width), epilog=v.epilog,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         v.add_arguments(p)
         p.set_defaults(_verb=v)

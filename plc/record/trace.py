@@ -30,9 +30,15 @@ class Columns(Protocol):
     def column(self, name: str) -> list: ...
 
 
+def _row_format(n: int) -> str:
+    """One row of n values: each by repr(), the shortest text that reads back exactly (one C-level format
+    per row: 2× map(repr))."""
+    return ",".join(["%r"] * n) + "\n"
+
+
 def format_values(values: tuple) -> list[str]:
-    """Each value as the writer writes it in a row (repr: the shortest text that reads back exactly)."""
-    return (",".join(["%r"] * len(values)) % values).split(",")
+    """Each value as the writer writes it in a row."""
+    return (_row_format(len(values)) % values)[:-1].split(",")
 
 
 class TraceWriter:
@@ -51,7 +57,7 @@ class TraceWriter:
         self.path = path
         self._fh = None
         self.rows_written = 0
-        self._fmt = ",".join(["%r"] * len(self.columns)) + "\n"  # one C-level format per row: 2× map(repr)
+        self._fmt = _row_format(len(self.columns))
         if path is not None:
             self._fh = open(path, "w", buffering=1 << 20)  # noqa: SIM115 (kept open for the run)
             self._fh.write(",".join(self.columns) + "\n")

@@ -135,6 +135,7 @@ DESIGN_VARIABLES = {
     **{f"truth.tension_{m}": ("output", "Real") for m in MOTORS},
     "truth.contact_ground": ("output", "Boolean"), "truth.contact_box": ("output", "Boolean"),
     **{f"truth.energy_{m}": ("output", "Real") for m in MOTORS},
+    **{f"truth.energy_supply_{m}": ("output", "Real") for m in MOTORS},
     **{f"payload.{q}": ("parameter", "Real") for q in ("mass", "x0", "y0")},
 }
 
@@ -188,12 +189,13 @@ def test_static_hold_settles_and_tensions_balance_weight(fmu_path):
 def test_pendulum_half_period_slack_and_payout(fmu_path):
     """Top brake holding, side drives disabled with released brakes, box released from (-0.3, 0.5).
 
-    Measured (this model): the first half swing takes 1.210 s against 1.031 s for a free pendulum
-    (+17 %): the near drum (4e-6 kg.m2 behind 15:1 and 8 mm, 14 kg reflected, 2.8 N drag) is
-    dragged up to cable speed, then overruns and slackens, so the apex is x = 0.219, not 0.30
-    (an independent point-mass simulation of the same geometry gives the same apex and time).
-    From then on no side cable is taut and every half swing is the clean large-amplitude pendulum
-    (12.09 deg, radius 1.048 m): 1.0296 s against 1.0295 s (+0.01 %).
+    Measured (this model): the first half swing takes 1.281 s against 1.030 s for a free pendulum
+    (+24 %): the near drum (4e-6 kg.m2 behind 15:1 and 8 mm, 14 kg reflected; 3.4 N Coulomb drag
+    at the cable, and back-driven through mesh friction mu = 0.3, so its inertia and drag weigh
+    1/(1-mu) as much) is dragged up to cable speed, then overruns and slackens, so the apex is
+    x = 0.196, not 0.30 (the method's far side reels in during the swing and carries the box
+    further). From then on no side cable is taut and every half swing is the clean large-amplitude
+    pendulum (10.81 deg, radius 1.048 m): 1.0290 s against 1.0289 s (+0.01 %).
     """
     assert ellipk(0.0) == pytest.approx(math.pi / 2, rel=1e-15)
     assert ellipk(math.sqrt(0.5)) == pytest.approx(1.854074677301372, rel=1e-14)
@@ -238,19 +240,47 @@ def test_pendulum_half_period_slack_and_payout(fmu_path):
     assert -left_angle[-1] * c > geometric > 0.3
 
 
-# -- 4. the top winch is not back-drivable ---------------------------------------------------------
-@pytest.mark.parametrize("mass", [14.0, 30.0])
-@pytest.mark.parametrize("side", [HOLD, FREE], ids=["sides_holding", "sides_released"])
-def test_top_winch_not_back_drivable(fmu_path, mass, side):
+# -- 4. the top gear: not back-driven by the paper's payload, back-driven by a heavy one -----------
+def top_hold_limit_kg(cfg) -> float:
+    """The model's claim: a load hanging from the top cable alone starts the gear (drive disabled,
+    brake released) once its torque at the motor exceeds tau_c + mu_s * load, i.e. above
+    tau_c / ((1 - mu_s) * g * r / n)."""
+    mp = cfg.motors.top
+    per_kg = cfg.plant.gravity_m_s2 * mp.drum_radius_m / mp.gear_ratio
+    return mp.friction_coulomb_Nm / ((1.0 - mp.friction_load_ratio_static) * per_kg)
+
+
+def _release_top(fmu_path, mass: float, side: MotorCommand, hold_s: float = 2.1):
     t_release = 4.0  # let the start's cable ringing die out first (light damping)
 
     def command(t):
         return OutputImage(MotorCommand(brake_coil=t >= t_release), side, side)
 
     tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0", f"payload.mass={mass}"], command,
-                  t_release + 2.1)
+                  t_release + hold_s)
     released = tr.at(t_release + tr.cfg.motors.top.brake_release_delay_s + DT)
     assert np.all(tr["top.brake_engaged"][released:] == 0)  # the brake really is open
+    return tr, t_release, released
+
+
+def test_the_papers_payload_cannot_back_drive_the_top_gear_but_a_heavy_one_can():
+    """Paper §5: "the weight of the payload cannot overcome the friction of the top motor, due to
+    its high gear ratio" — at 14 kg (0.082 N·m at the motor) with margin; 100 kg (0.59 N·m) is
+    beyond the planetary's drag, which is why the normally-on brake holds whenever the drive is off."""
+    cfg = load_config()
+    limit = top_hold_limit_kg(cfg)
+    assert 14.0 * 1.2 < limit < 100.0
+    mp = cfg.motors.top
+    assert mp.friction_load_ratio <= mp.friction_load_ratio_static <= 2.0 * mp.friction_load_ratio  # mu_s/mu_k
+    assert mp.friction_load_ratio < 0.5  # a planetary, not a self-locking worm (forward efficiency > 2/3)
+
+
+@pytest.mark.parametrize("mass", [14.0, "0.9 limit"])
+@pytest.mark.parametrize("side", [HOLD, FREE], ids=["sides_holding", "sides_released"])
+def test_top_gear_holds_below_its_limit_with_drive_off_and_brake_released(fmu_path, mass, side):
+    if mass == "0.9 limit":
+        mass = round(0.9 * top_hold_limit_kg(load_config()), 2)
+    tr, t_release, released = _release_top(fmu_path, mass, side)
     assert np.all(tr["top.angle"] == 0.0) and np.all(tr["top.speed"] == 0.0)
     y = tr["truth.y"]
     before = y[tr.at(t_release - 0.2):tr.at(t_release)].mean()
@@ -259,32 +289,46 @@ def test_top_winch_not_back_drivable(fmu_path, mass, side):
     assert np.max(before - y[released:]) < 1e-3
 
 
-@pytest.mark.parametrize("sliding_ratio", [None, 1.45], ids=["calibrated", "self_locking_while_turning"])
-def test_top_gear_locks_at_rest_but_not_while_turning(fmu_path, sliding_ratio):
-    """Stiction holds the load (above), but a turning gear runs on its lower sliding friction: while
-    the drive lowers the box it must hold it back with reel-in current, and if its torque goes
-    away mid-lowering the load keeps driving the gear down until the brake takes it. With a
-    sliding ratio above 1 the same gear stops by itself."""
-    t_off = 1.5
+@pytest.mark.parametrize("mass", ["1.1 limit", 100.0])
+def test_top_gear_is_back_driven_above_its_limit(fmu_path, mass):
+    """Sides released: the box hangs from the top cable alone. Above the limit the released gear
+    turns and the box sinks; below it (previous test) nothing moves."""
+    if mass == "1.1 limit":
+        mass = round(1.1 * top_hold_limit_kg(load_config()), 2)
+    tr, t_release, released = _release_top(fmu_path, mass, FREE, hold_s=0.6)
+    assert np.all(tr["top.angle"][:tr.at(t_release)] == 0.0)  # the brake held it until then
+    assert tr["top.angle"][-1] < -1.0 and tr["top.speed"][-1] < -1.0  # paying out, cable unreeling
+    y = tr["truth.y"]
+    assert y[tr.at(t_release)] - y[-1] > 2e-3
+
+
+@pytest.mark.parametrize("mass", [14.0, 100.0])
+def test_lowering_needs_the_drive_at_14kg_but_is_overhauling_at_100kg(fmu_path, mass):
+    """Paper §5: the top "still needs to be powered in order to drop the payload". At 14 kg the drive
+    pushes the lowering (negative current) and the gear stops by itself when its torque goes; at
+    100 kg the load overhauls the gear: the drive holds it back (positive current) and, with its
+    torque gone and the brake open, the load runs it down faster."""
+    t_start, t_off = 3.0, 4.5
 
     def command(t):
+        if t < t_start:  # brake holding while the start's ringing dies out
+            return OutputImage(MotorCommand(), FREE, FREE)
         top = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=-100.0, brake_coil=True) if t < t_off \
             else MotorCommand(brake_coil=True)
         return OutputImage(top, FREE, FREE)
 
-    over = ["payload.y0=0.6", "payload.x0=0.0"]
-    if sliding_ratio is not None:
-        over.append(f"motors.top.friction_load_ratio={sliding_ratio}")
-    tr = simulate(fmu_path, over, command, t_off + 0.3)
-    lowering = slice(tr.at(0.8), tr.at(t_off))
+    tr = simulate(fmu_path, ["payload.y0=0.6", "payload.x0=0.0", f"payload.mass={mass}"], command, t_off + 0.3)
+    lowering = slice(tr.at(t_start + 0.8), tr.at(t_off))
     assert abs(tr["top.speed"][lowering].mean() + 100.0) < 1.0
     w_after = tr["top.speed"][tr.at(t_off + 0.2):]
-    if sliding_ratio is None:
-        assert tr["top.current"][lowering].mean() > 0.0  # holding the overhauling load back
-        assert np.all(w_after < -100.0)  # still running down, faster
-    else:
+    if mass < top_hold_limit_kg(tr.cfg):
         assert tr["top.current"][lowering].mean() < 0.0  # it has to be driven down
         assert np.all(w_after == 0.0)
+        energy = tr["truth.energy_top"]
+        assert energy[tr.at(t_off)] - energy[tr.at(t_start + 0.8)] > 1.0  # lowering consumes energy
+    else:
+        assert tr["top.current"][lowering].mean() > 0.0  # holding the overhauling load back
+        assert np.all(w_after < -100.0)  # still running down, faster
 
 
 # -- 5. drive modes, limits, energy ----------------------------------------------------------------
@@ -316,7 +360,8 @@ def test_current_mode_tracks_and_limits_clip(fmu_path):
     assert np.allclose(i_left[tr.at(0.1):tr.at(0.5)], 5.0, atol=1e-9)
     assert np.allclose(i_left[tr.at(0.6):], i_max, atol=1e-9)  # clipped at current_max
     assert np.max(np.abs(i_left)) <= i_max + 1e-9
-    assert np.allclose(tr["left.voltage"][tr.at(0.6):], cfg.motors.left.resistance_ohm * i_max)
+    # stalled: the equivalent terminal voltage is the copper drop 1.5 * R_pp * I
+    assert np.allclose(tr["left.voltage"][tr.at(0.6):], 1.5 * cfg.motors.left.resistance_ohm * i_max)
     # the free right drum pays out under -2 A until the voltage limit takes over
     i_right, v_right = tr["right.current"], tr["right.voltage"]
     assert np.allclose(i_right[tr.at(0.005):tr.at(0.02)], -2.0, atol=1e-6)
@@ -335,12 +380,12 @@ def test_voltage_limit_clips_speed(fmu_path):
     v, w, i = tr["left.voltage"], tr["left.speed"], tr["left.current"]
     assert np.max(np.abs(v)) <= v_max + 1e-9
     assert np.allclose(v[tr.at(0.3):], -v_max, atol=1e-6)
-    # the terminal voltage is R*I + kE*w (w of the step's start: within 0.1 V while accelerating),
-    # and the speed saturates where it meets the limit
-    emf = mp.resistance_ohm * i + mp.torque_constant_Nm_A * w
+    # the equivalent terminal voltage is 1.5*R_pp*I + kT*w (w of the step's start: within 0.1 V while
+    # accelerating), and the speed saturates where it meets the limit
+    emf = 1.5 * mp.resistance_ohm * i + mp.torque_constant_Nm_A * w
     assert np.allclose(v, emf, atol=0.1)
     assert np.allclose(v[tr.at(0.3):], emf[tr.at(0.3):], atol=1e-9)
-    assert w[-1] == pytest.approx(-(v_max + mp.resistance_ohm * i[-1]) / mp.torque_constant_Nm_A, rel=1e-6)
+    assert w[-1] == pytest.approx(-(v_max + 1.5 * mp.resistance_ohm * i[-1]) / mp.torque_constant_Nm_A, rel=1e-6)
     assert -800.0 < w[-1] < -750.0
 
 
@@ -351,32 +396,81 @@ def _energy_command(t):
     return OutputImage(top, left, HOLD)
 
 
-def test_power_integrates_to_energy(fmu_path):
-    """Bus power (what the drive draws: motor V·I + its stage losses) sampled every 1 ms integrates to
-    truth.energy_M within 1 %; the stage losses follow the drive-loss parameters."""
+def _stage_losses(mp, current: np.ndarray, enabled: bool = True) -> np.ndarray:
+    """The drive's own losses (supply figure only): standing + per ampere + per ampere squared."""
+    return enabled * (mp.drive_idle_W + mp.drive_loss_V * np.abs(current) + 1.5 * mp.drive_loss_ohm * current**2)
+
+
+def test_bus_power_is_terminal_power_plus_the_drives_losses(fmu_path):
+    """The drive's DC input (bus V·I) is the motor's terminal power V·I plus the stage's losses while
+    enabled; sampled every 1 ms, its positive part integrates to truth.energy_supply_M within 1 %
+    and its terminal part to truth.energy_M; supply ≥ terminal; a disabled drive draws nothing."""
     tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0"], _energy_command, 2.5)
     for m in ("top", "left"):
         mp = getattr(tr.cfg.motors, m)
-        p_motor = tr[f"{m}.voltage"] * tr[f"{m}.current"]
+        p_terminal = tr[f"{m}.voltage"] * tr[f"{m}.current"]
         p_bus = tr[f"{m}.power"]  # FmuTarget reports bus_voltage × bus_current, as a drive does
-        losses = mp.drive_idle_W + mp.drive_loss_V * np.abs(tr[f"{m}.current"])
-        assert np.allclose(p_bus, p_motor + losses, rtol=1e-9, atol=1e-9)  # enabled all along
-        consumed = np.sum(np.clip(p_bus, 0.0, None)) * DT
-        assert tr[f"truth.energy_{m}"][-1] > 20.0
-        assert consumed == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=0.01)
-    assert np.sum(tr["top.power"]) * DT == pytest.approx(tr["truth.energy_net_top"][-1], rel=0.01)
-    assert tr["truth.energy_right"][-1] == 0.0  # disabled drive: no drive power
+        assert np.allclose(p_bus, p_terminal + _stage_losses(mp, tr[f"{m}.current"]), rtol=1e-9, atol=1e-9)
+        supply = np.sum(np.clip(p_bus, 0.0, None)) * DT
+        assert tr[f"truth.energy_supply_{m}"][-1] > 20.0
+        assert supply == pytest.approx(tr[f"truth.energy_supply_{m}"][-1], rel=0.01)
+        terminal = np.sum(np.clip(p_terminal, 0.0, None)) * DT
+        assert terminal == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=0.01)
+        # supply ≥ terminal at every instant the energies are read, and by the stage's losses overall
+        assert np.all(tr[f"truth.energy_supply_{m}"] >= tr[f"truth.energy_{m}"] - 1e-9)
+        assert tr[f"truth.energy_supply_{m}"][-1] - tr[f"truth.energy_{m}"][-1] > mp.drive_idle_W * 2.0
+    assert np.sum(tr["top.voltage"] * tr["top.current"]) * DT == pytest.approx(tr["truth.energy_net_top"][-1], rel=0.01)
+    assert tr["truth.energy_right"][-1] == 0.0 and tr["truth.energy_supply_right"][-1] == 0.0  # disabled
 
 
-def test_motor_power_integrates_to_energy_without_drive_losses(fmu_path):
-    """With the drive losses set to zero the motor's own V·I is the energy, and lowering regenerates."""
-    zero = [f"motors.{m}.{k}=0" for m in ("top", "left") for k in ("drive_idle_W", "drive_loss_V")]
+def _held_command(t):
+    """Every drive busy, setpoints held for seconds and changed in steps the drives follow without
+    reaching their current limit (a 1 ms sample of V and I then sees what the drive does between
+    samples): the top lifts at two speeds, the left pulls its cable with two currents, the right
+    spins its drum out (its cable goes slack) with two currents, up to its voltage limit."""
+    first = t < 2.0
+    top = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=120.0 if first else 60.0, brake_coil=True)
+    left = MotorCommand(DriveMode.CURRENT, current_set_A=2.0 if first else 1.0, brake_coil=True)
+    right = MotorCommand(DriveMode.CURRENT, current_set_A=-0.5 if first else -0.3, brake_coil=True)
+    return OutputImage(top, left, right)
+
+
+def test_terminal_energy_from_the_trace_is_the_plants_within_a_tenth_of_a_percent(fmu_path):
+    """∫ positive part of M.voltage × M.current over the 1 ms trace rows = truth.energy_M (the plant's
+    exact integral at its 0.1 ms step) within 0.1 %; the supply figure is above it.
+
+    Setpoints are held here. A setpoint that changes every scan (a profile, camera feedback) kicks
+    the drive's speed loop at every scan, and the 1 ms sample misses that intra-scan current
+    transient: 0.03 % on the swing method's top, 0.25 % on the PTP baseline's top
+    (docs/energy_model.md)."""
+    tr = simulate(fmu_path, ["payload.y0=0.4", "payload.x0=-0.1"], _held_command, 4.0)
+    for m in MOTORS:
+        p = tr[f"{m}.voltage"] * tr[f"{m}.current"]
+        terminal = np.sum(np.clip(p, 0.0, None)) * DT
+        assert tr[f"truth.energy_{m}"][-1] > 2.0, m  # the comparison is not of near-zeros
+        assert terminal == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=1e-3), m
+        assert np.sum(p) * DT == pytest.approx(tr[f"truth.energy_net_{m}"][-1], rel=1e-3, abs=0.01), m
+        assert tr[f"truth.energy_supply_{m}"][-1] > tr[f"truth.energy_{m}"][-1], m
+        assert tr[f"truth.copper_{m}"][-1] < tr[f"truth.energy_{m}"][-1]
+    # the copper loss is part of the terminal energy: 1.5 * R_pp * I^2 (its rate where the current is
+    # steady: the right's falls off as it meets its voltage limit)
+    for m in ("top", "left"):
+        mp = getattr(tr.cfg.motors, m)
+        steady = slice(tr.at(1.0), tr.at(1.9))
+        rate = np.diff(tr[f"truth.copper_{m}"][steady]) / DT
+        assert np.allclose(rate, 1.5 * mp.resistance_ohm * tr[f"{m}.current"][steady][1:] ** 2, rtol=0.02), m
+
+
+def test_supply_equals_terminal_without_drive_losses(fmu_path):
+    """With the drive losses set to zero the bus power is the motor's own V·I, and lowering regenerates."""
+    zero = [f"motors.{m}.{k}=0" for m in ("top", "left") for k in ("drive_idle_W", "drive_loss_V", "drive_loss_ohm")]
     tr = simulate(fmu_path, ["payload.y0=0.5", "payload.x0=0.0", *zero], _energy_command, 2.5)
     for m in ("top", "left"):
         p = tr[f"{m}.voltage"] * tr[f"{m}.current"]
         assert np.allclose(p, tr[f"{m}.power"], rtol=1e-9, atol=1e-9)
         consumed = np.sum(np.clip(p, 0.0, None)) * DT
         assert consumed == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=0.01)
+        assert tr[f"truth.energy_supply_{m}"][-1] == pytest.approx(tr[f"truth.energy_{m}"][-1], rel=1e-12)
     assert np.min(tr["top.power"]) < 0.0 < np.max(tr["top.power"])  # lowering regenerates at times
 
 

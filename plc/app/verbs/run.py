@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 
 from plc.app.verbs import Verb
-from plc.app.verbs.common import EXIT_CODES, add_config_args, can_log_path, config_or_exit, inject_spec, out_dir
+from plc.app.verbs.common import (
+    EXIT_CODES,
+    add_config_args,
+    can_log_path,
+    config_or_exit,
+    feasible_or_exit,
+    inject_spec,
+    out_dir,
+)
 
 
 def _args(p: argparse.ArgumentParser) -> None:
@@ -28,6 +36,12 @@ def _run(args: argparse.Namespace) -> int:
     cfg = config_or_exit(args)
     if isinstance(cfg, int):
         return cfg
+    # the PTP takes its time from a swing reference run unless ptp.total_time_s is set: the swing must be possible
+    controller = args.controller or cfg.run.controller
+    swing_ref = controller == "ptp" and cfg.ptp.total_time_s is None
+    refused = feasible_or_exit(cfg, (controller, "swing") if swing_ref else (controller,))
+    if refused is not None:
+        return refused
     from plc.app.run import run_command
 
     return run_command(cfg, args)

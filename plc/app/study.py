@@ -86,7 +86,7 @@ def write_run_dir(run_dir: Path, result: Any) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     n_fixed = len(TraceWriter(None, (), 1.0).columns)
     trace = TraceWriter(run_dir / "trace.csv", result.trace.columns[n_fixed:], 1.0)
-    trace.rows = result.trace.rows
+    trace.add_rows(result.trace.rows)
     trace.close()
     write_json_atomic(run_dir / "summary.json", result.summary)
     write_run_report(run_dir, result.summary, result.trace)

@@ -1,8 +1,10 @@
 """Configuration: YAML files → one validated, frozen tree, loaded once at start-up.
 
-Defaults are config/robot.yaml, config/task.yaml, config/line.yaml (and config/cell.yaml for the
-real cell). `--config FILE` overlays any subset of keys; `--set a.b=v` overrides single values.
-Every error names its dotted key.
+Defaults are config/robot.yaml, config/task.yaml, config/line.yaml and config/cell.yaml: in a source
+tree the top-level config/, in an installed copy the same files shipped as package data
+(plc/config/defaults/, see setup.py). `--config FILE` overlays any subset of keys; `--set a.b=v`
+overrides single values. Every error names its dotted key; a default file that is missing is an
+install error, not a silent gap.
 """
 
 from __future__ import annotations
@@ -16,8 +18,17 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 DEFAULT_FILES = ("robot.yaml", "task.yaml", "line.yaml", "cell.yaml")
+
+
+
+def _default_config_dir() -> Path:
+    """The shipped defaults (an installed copy: plc/config/defaults/), else the source tree's config/."""
+    packaged = Path(__file__).resolve().parent / "defaults"
+    return packaged if (packaged / DEFAULT_FILES[0]).is_file() else Path(__file__).resolve().parents[2] / "config"
+
+
+CONFIG_DIR = _default_config_dir()
 
 CONTACT_TOLERANCE_M = 0.001  # task.target_x may differ this much from the neighbour-contact position
 CLEARANCE_DEFAULT_M = 0.05  # task.neighbour_clearance_m when not given
@@ -139,8 +150,11 @@ class Plant(_Frozen):
     gravity_m_s2: Pos
 
 
+PayloadMass = Annotated[float, Field(gt=0, le=100)]  # [kg] (also what compare --sweep-masses accepts)
+
+
 class Payload(_Frozen):
-    mass: Annotated[float, Field(gt=0, le=100)]
+    mass: PayloadMass
     x0: float
     y0: float
 
@@ -336,6 +350,15 @@ class CellIo(_Frozen):
     virtual: VirtualCellConfig = VirtualCellConfig()
 
 
+class RunSection(_Frozen):
+    """What `cablecell run` does when the command line does not say: a run directory's config.yaml records
+    the controller, target and injections it ran with, so `run --config RUN/config.yaml` repeats it."""
+
+    controller: Literal["swing", "ptp"] = "swing"
+    target: Literal["fmu", "virtual", "hw"] = "fmu"
+    inject: tuple[str, ...] = ()  # --inject specs (KIND[:WHERE]@T[+DURATION]), checked where they are parsed
+
+
 class CellConfig(_Frozen):
     """The whole validated configuration."""
 
@@ -357,6 +380,7 @@ class CellConfig(_Frozen):
     line: Line
     rating: Rating = Rating()
     cell: CellIo = CellIo()  # real-cell I/O map (config/cell.yaml)
+    run: RunSection = RunSection()  # `cablecell run`'s controller, target and injections (a run's config.yaml)
     # the dotted keys that were `auto` (or null) and were computed: a copy with an overlay
     # (load_config_from_tree) computes them again
     auto_keys: tuple[str, ...] = Field(default=(), exclude=True, repr=False)
@@ -484,11 +508,16 @@ def _apply_override(tree: dict, parts: list[str], value: Any) -> None:
 
 
 def raw_defaults(config_dir: Path = CONFIG_DIR) -> dict:
+    """Every default file merged; each one must be there (a missing one is a broken install or a
+    broken tree, said as such, rather than a `missing key` far from the cause)."""
     tree: dict = {}
     for name in DEFAULT_FILES:
         path = config_dir / name
-        if path.exists():
-            tree = _merge(tree, _read_yaml(path))
+        if not path.is_file():
+            installed = config_dir == Path(__file__).resolve().parent / "defaults"
+            raise ConfigError(str(path), "default config file missing" + (
+                ": the installation is incomplete (reinstall cablecell)" if installed else ""))
+        tree = _merge(tree, _read_yaml(path))
     return tree
 
 
@@ -645,6 +674,20 @@ def resolve_auto(data: dict) -> dict:
             limits["tension_max_N"] = 1.0
     data["auto_keys"] = tuple(auto)
     return data
+
+
+class _Dumper(yaml.SafeDumper):
+    """Lists of scalars (the coordinate pairs) on one line, as the config files write them."""
+
+
+_Dumper.add_representer(list, lambda d, v: d.represent_sequence(
+    "tag:yaml.org,2002:seq", v, flow_style=not any(isinstance(x, dict | list) for x in v)))
+
+
+def dump_config(cfg: CellConfig) -> str:
+    """The whole config as YAML that load_config reads back to an equal config: every key, the values as
+    validated (floats in their shortest exact text)."""
+    return yaml.dump(cfg.model_dump(mode="json"), Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=120)
 
 
 def validate(tree: dict) -> CellConfig:

@@ -23,7 +23,7 @@ class Verb:
     epilog: str = ""
 
 
-MODULES = ("build_fmu", "run", "compare", "check", "sweep", "serve", "export")
+MODULES = ("build_fmu", "run", "compare", "check", "sweep", "optimize", "serve", "export")
 
 
 def verbs() -> list[Verb]:

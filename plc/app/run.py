@@ -206,38 +206,58 @@ PTP_BASELINES = {
 
 
 def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
-                 sweep_masses: tuple[float, ...] = (), executor: Executor | None = None) -> dict:
+                 sweep_masses: tuple[float, ...] = (), executor: Executor | None = None,
+                 swing_cfg: CellConfig | None = None, ptp_cfg: CellConfig | None = None) -> dict:
     """Swing then PTP (scaled to the swing's task time) on one config; optional payload sweep, on the
-    sweep engine and `executor` (default: in this process)."""
+    sweep engine and `executor` (default: in this process). `swing_cfg`/`ptp_cfg`: that method's own
+    config (compare's --swing-config/--ptp-config overlays); the payload sweep stays on `cfg`."""
     from plc.app.study import payload_sweep
     from plc.config.schema import load_config_from_tree
     from plc.record.report import write_comparison
 
     out.mkdir(parents=True, exist_ok=True)
-    swing = run_cycle(cfg, "swing", "fmu", out / "swing", progress=progress)
-    t_ptp = cfg.ptp.total_time_s or swing.summary["task_time_s"]
-    ptp = run_cycle(cfg, "ptp", "fmu", out / "ptp", progress=progress, ptp_total_s=t_ptp)
+    swing_cfg, ptp_cfg = swing_cfg or cfg, ptp_cfg or cfg
+    swing = run_cycle(swing_cfg, "swing", "fmu", out / "swing", progress=progress)
+    t_ptp = ptp_cfg.ptp.total_time_s or swing.summary["task_time_s"]
+    ptp = run_cycle(ptp_cfg, "ptp", "fmu", out / "ptp", progress=progress, ptp_total_s=t_ptp)
     baselines: dict[str, dict] = {}
     for name, (variant, description) in PTP_BASELINES.items():
-        if variant == cfg.ptp.variant:
+        if variant == ptp_cfg.ptp.variant:
             summary = ptp.summary
         else:
-            c = load_config_from_tree(cfg, {"ptp": {"variant": variant}})
+            c = load_config_from_tree(ptp_cfg, {"ptp": {"variant": variant}})
             summary = run_cycle(c, "ptp", "fmu", out / name, progress=progress, ptp_total_s=t_ptp).summary
         baselines[name] = {"variant": variant, "description": description, "summary": summary}
     sweep = payload_sweep(cfg, sweep_masses, run_cycle, executor, progress) if sweep_masses else []
-    return write_comparison(out, cfg, swing.summary, ptp.summary, baselines, sweep)
+    return write_comparison(out, swing_cfg, swing.summary, ptp.summary, baselines, sweep)
+
+
+def method_config(cfg: CellConfig, path: Path | None) -> CellConfig:
+    """compare's --swing-config/--ptp-config: a YAML overlay applied after --config (and --set) to one
+    method alone; raises ConfigError."""
+    from plc.config.schema import _read_yaml, load_config_from_tree
+
+    return cfg if path is None else load_config_from_tree(cfg, _read_yaml(Path(path)))
 
 
 def compare_command(cfg: CellConfig, args) -> int:
     from plc.app.study import executor_from_args
+    from plc.config.schema import ConfigError
     from plc.studies.executors import ExecutorError
+
+    try:
+        swing_cfg = method_config(cfg, getattr(args, "swing_config", None))
+        ptp_cfg = method_config(cfg, getattr(args, "ptp_config", None))
+    except ConfigError as exc:
+        print(f"cablecell: config error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
 
     out = args.out or Path("runs") / "compare"
     masses = tuple(float(m) for m in args.sweep_masses.split(",") if m.strip()) if args.sweep_masses else ()
     try:
         with executor_from_args(args) as executor:
-            c = compare_runs(cfg, out, progress=not args.quiet, sweep_masses=masses, executor=executor)
+            c = compare_runs(cfg, out, progress=not args.quiet, sweep_masses=masses, executor=executor,
+                             swing_cfg=swing_cfg, ptp_cfg=ptp_cfg)
     except ExecutorError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
         return EXIT_FAILED

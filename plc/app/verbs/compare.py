@@ -15,6 +15,10 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--sweep-masses", default="10,14,20,30", metavar="KG,KG,...",
                    help="payload masses for the saving sweep in the report ('' for none)")
+    p.add_argument("--swing-config", type=Path, metavar="FILE",
+                   help="YAML overlay for the swing alone, applied after --config/--set (e.g. an optimize best.yaml)")
+    p.add_argument("--ptp-config", type=Path, metavar="FILE",
+                   help="YAML overlay for the PTP alone, applied after --config/--set")
     add_executor_args(p, "payload sweep")
     add_config_args(p)
 

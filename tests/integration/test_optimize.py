@@ -1,0 +1,86 @@
+"""`cablecell optimize` against the plant FMU, kept small (a run is ~2-3 s of CPU): four trials on one
+scenario on a pool of two, the best.yaml round trip, a resume that runs only the missing trial, bad
+arguments (exit 2) and a space with no feasible point (exit 1)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from plc.app.cli import main
+from plc.app.run import run_cycle
+from plc.config.schema import load_config
+from plc.studies.optimize import Param, load_space, pareto
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+@pytest.fixture(scope="module")
+def scenarios(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("opt") / "one.yaml"
+    path.write_text("- name: nominal\n  set: {}\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory, scenarios) -> Path:
+    out = tmp_path_factory.mktemp("opt") / "study"
+    rc = main(["optimize", "--trials", "4", "--jobs", "2", "--seed", "3", "--scenarios", str(scenarios),
+               "--quiet", "--out", str(out)])
+    assert rc == 0
+    return out
+
+
+def test_outputs_and_best_yaml_round_trip(study):
+    doc = json.loads((study / "optimization.json").read_text())
+    assert doc["trials"] == 4 and doc["feasible_trials"] >= 1  # trial 0 is the hand-set values
+    for key in ("baseline_nominal_energy_J", "best_nominal_energy_J", "best_mean_energy_J", "best_params"):
+        assert doc[key] is not None
+    assert doc["best_nominal_energy_J"] <= doc["baseline_nominal_energy_J"]
+    with (study / "trials.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == 4
+    assert "convergence.png" in (study / "report.md").read_text()
+    # best.yaml holds only the searched keys and reproduces the trial's nominal energy exactly
+    space = {p.key for p in load_space("swing", load_config())}
+    assert set(doc["best_params"]) <= space
+    s = run_cycle(load_config([study / "best.yaml"])).summary
+    assert s["completed"] and s["placement_error_mm"] <= 0.5
+    assert s["energy_J"]["total"] == doc["best_nominal_energy_J"]
+
+
+def test_a_resumed_study_runs_only_the_missing_trials(study, scenarios, capsys):
+    capsys.readouterr()
+    assert main(["optimize", "--trials", "5", "--jobs", "1", "--seed", "3", "--scenarios", str(scenarios),
+                 "--quiet", "--out", str(study)]) == 0
+    assert "1 of 5 trials to run (4 in the study)" in capsys.readouterr().err
+    doc = json.loads((study / "optimization.json").read_text())
+    assert doc["trials"] == 5
+
+
+@pytest.mark.parametrize("argv", [["--trials", "0"], ["--set", "controller.nope=1"],
+                                  ["--scenarios", "/nonexistent.yaml"], ["--sampler", "random"], ["--jobs", "0"]])
+def test_bad_arguments_exit_2(argv, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        raise SystemExit(main(["optimize", "--quiet", "--out", str(tmp_path / "o"), *argv]))
+    assert e.value.code == 2
+
+
+def test_a_space_with_no_feasible_point_exits_1(tmp_path, scenarios):
+    space = tmp_path / "space.yaml"
+    space.write_text("optimize:\n  swing:\n    controller.drop_offset_m: {low: 0.40, high: 0.45, step: 0.01, "
+                     "reason: beyond any apex}\n")
+    out = tmp_path / "o"
+    assert main(["optimize", "--trials", "2", "--jobs", "1", "--scenarios", str(scenarios), "--space", str(space),
+                 "--quiet", "--out", str(out)]) == 1
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    assert len(rows) == 2 and all(r["feasible"] == "False" and "drop point" in r["rejected"] for r in rows)
+    assert not (out / "best.yaml").exists()
+
+
+def test_snap_and_pareto():
+    p = Param("k", 0.395, 0.6, 0.005, "")
+    assert p.snap(0.4012) == 0.4 and p.snap(0.395) == 0.395
+    assert pareto([(1.0, 5.0, 0), (2.0, 4.0, 1), (2.0, 6.0, 2), (3.0, 3.0, 3)]) == {0, 1, 3}

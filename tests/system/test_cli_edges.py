@@ -47,10 +47,12 @@ def test_build_fmu_into_a_directory(tmp_path, capsys):
     assert not list(tmp_path.glob("*.tmp"))
 
 
-def test_ptp_on_a_config_whose_swing_cannot_complete_is_one_line(tmp_path, capsys):
-    # a top drive too weak for 30 kg: the swing reference never completes, so PTP has no time to match
+def test_ptp_on_a_cell_too_weak_for_the_payload_is_refused_in_one_line(tmp_path, capsys):
+    """A top drive too weak for 30 kg: the cell's rating refuses the task before anything runs (the
+    swing reference, which could not complete, is never started)."""
     rc = main(["run", "--controller", "ptp", "--set", "payload.mass=30", "--set", "motors.top.current_max_A=0.25",
-               "--out", str(tmp_path / "p"), "--quiet"])
-    assert rc == 1
+               "--set", "motors.top.current_continuous_A=0.2", "--out", str(tmp_path / "p"), "--quiet"])
+    assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "PTP baseline not possible" in err[0]
+    assert len(err) == 1 and "infeasible task" in err[0] and "top drive" in err[0]
+    assert not (tmp_path / "p" / "trace.csv").exists()

@@ -23,7 +23,7 @@ class Verb:
     epilog: str = ""
 
 
-MODULES = ("build_fmu", "run", "compare", "check", "sweep", "serve", "report", "export", "replay")
+MODULES = ("build_fmu", "run", "compare", "check", "sweep", "optimize", "serve", "report", "export", "replay")
 
 
 def verbs() -> list[Verb]:

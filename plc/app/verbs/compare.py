@@ -15,6 +15,10 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweep-masses", type=masses, default=(10.0, 14.0, 20.0, 30.0), metavar="KG,KG,...",
                    help="payload masses for the saving sweep in the report, each as payload.mass accepts "
                         "(default 10,14,20,30; '' for none)")
+    p.add_argument("--swing-config", type=Path, metavar="FILE",
+                   help="YAML overlay for the swing alone, applied after --config/--set (e.g. an optimize best.yaml)")
+    p.add_argument("--ptp-config", type=Path, metavar="FILE",
+                   help="YAML overlay for the PTP alone, applied after --config/--set")
     add_executor_args(p, "payload sweep")
     add_config_args(p)
 

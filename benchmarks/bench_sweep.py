@@ -5,7 +5,7 @@ sweep engine against bare `run_cycle`s of the same points. Each figure is printe
 The machine has 2 cores and is shared: the load average at the start and the end is printed, and a
 loaded machine lowers every parallel figure. Start-up (the pool's worker processes, the cluster) is
 counted in the wall time of the sweep that needs it and reported on its own.
-Run: python benchmarks/bench_sweep.py [POINTS]   (default 6: payload.mass = 12, 13, ...)
+Run: python benchmarks/bench_sweep.py [POINTS]   (default 8: payload.mass = 12, 13, ...)
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def _verdict(ok: bool) -> str:
     return "meets the goal" if ok else "misses the goal"
 
 
-def main(n: int = 6) -> None:
+def main(n: int = 8) -> None:
     from distributed import LocalCluster
 
     axis = Axis("payload.mass", tuple(12 + i for i in range(n)))
@@ -87,4 +87,4 @@ def main(n: int = 6) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 6)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 8)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from plc.app.verbs import Verb
 from plc.app.verbs.common import add_config_args, config_or_exit, feasible_or_exit, masses, out_dir

@@ -1,9 +1,15 @@
 """`cablecell serve` timing on the FMU target at --pace 1 (1 ms scan, real time).
 
+The line servers run in the line-server process (shared memory between it and the scan), so the
+conditions below measure what a client costs the scan through the machine (2 cores), not through
+the interpreter lock.
+
 Prints, for a window of each condition taken while the cell is in Execute (a swing cycle):
 - scan lateness p50/p99 (wake-up after the absolute deadline) and overruns: the bare runtime
   (ScanRuntime + swing program, no serve layer, no server), serve with nobody connected, serve
-  with the line PLC polling every 10 ms, serve with a client polling flat out;
+  with the line PLC polling every 10 ms, serve with two Modbus clients flooding flat out, serve with
+  its OPC UA server and nobody connected, and with an OPC UA client subscribed to 10 nodes at a
+  10 ms publishing interval;
 - Modbus read round trip (input registers 0-11) median/p99 while executing;
 - the serve layer's cost per scan: status build + exchange(), and the whole scan (PackML + program)
   against the bare program scan.
@@ -94,18 +100,59 @@ class Poller(threading.Thread):
         self.client.close()
 
 
-def serve_window(cfg: CellConfig, seconds: float, poll_s: float | None) -> tuple[ScanStats, list[float], list[int]]:
+class UaSubscriber(threading.Thread):
+    """An asyncua client subscribed to 10 nodes of the cell at a 10 ms publishing interval."""
+
+    PATHS = ("Status.StateCurrent", "Status.BoxX", "Status.BoxY", "Status.CurMachSpeed", "Admin.CyclesDone",
+             "Admin.LastCycleEnergy", "Admin.EnergyTotal", "Admin.StopReason", "Admin.StopReasonText",
+             "BaseStateMachine.CurrentState")
+
+    def __init__(self, endpoint: str, ns_uri: str) -> None:
+        super().__init__(daemon=True)
+        self.endpoint, self.ns_uri = endpoint, ns_uri
+        self.notifications = 0
+        self.ready = threading.Event()
+        self.quit = threading.Event()
+
+    def run(self) -> None:
+        import asyncio
+
+        from asyncua import Client, ua
+
+        async def main() -> None:
+            async with Client(self.endpoint, timeout=30) as c:
+                ns = await c.get_namespace_index(self.ns_uri)
+                outer = self
+
+                class Handler:
+                    def datachange_notification(self, node: object, val: object, data: object) -> None:
+                        outer.notifications += 1
+
+                sub = await c.create_subscription(10, Handler())
+                await sub.subscribe_data_change([c.get_node(ua.NodeId(f"Cell.{p}", ns)) for p in self.PATHS])
+                self.ready.set()
+                while not self.quit.is_set():
+                    await asyncio.sleep(0.05)
+
+        asyncio.run(main())
+
+
+def serve_window(cfg: CellConfig, seconds: float, poll_s: float | None, flood: int = 0,
+                 opcua: bool = False, subscribe: bool = False) -> tuple[ScanStats, list[float], list[int]]:
     """Start a swing cycle on a fresh serve (pace 1) and measure `seconds` of Execute."""
     if poll_s is None:  # nobody talks to the cell: without a heartbeat it would (rightly) go to Held
         cfg = cfg.model_copy(update={"line": cfg.line.model_copy(update={"heartbeat_timeout_s": 1e6})})
     with tempfile.TemporaryDirectory() as tmp:
-        app = ServeApp(cfg, ServeOptions(port=0, pace=1.0, state_dir=Path(tmp)), log=lambda s: None)
+        app = ServeApp(cfg, ServeOptions(port=0, pace=1.0, state_dir=Path(tmp),
+                                         opcua="opc.tcp://127.0.0.1:0" if opcua else None, modbus=True))
         app.start()
         th = threading.Thread(target=app.run, daemon=True)
         th.start()
         ctl = ModbusTcpClient(*app.address[:1], port=app.address[1], timeout=2, retries=0)
         assert ctl.connect()
         poller = Poller(app.address, poll_s) if poll_s is not None else None
+        flooders = [Poller(app.address, 0.0) for _ in range(flood)]
+        sub = UaSubscriber(app.opcua_endpoint, cfg.line.opcua_namespace_uri) if subscribe else None
         try:
             for seq, cmd, state in ((1, Command.RESET, State.IDLE), (2, Command.START, State.EXECUTE)):
                 ctl.write_registers(0, [int(cmd), seq], device_id=UNIT)
@@ -118,17 +165,35 @@ def serve_window(cfg: CellConfig, seconds: float, poll_s: float | None) -> tuple
             ctl.close()  # the control client goes quiet; only the poller (if any) talks now
             if poller is not None:
                 poller.start()
-            time.sleep(0.2)  # let the poller reach its rhythm before the window opens
+            for f in flooders:
+                f.start()
+            if sub is not None:
+                sub.start()
+                if not sub.ready.wait(30):
+                    raise RuntimeError("the OPC UA client did not subscribe")
+            time.sleep(0.2)  # let the clients reach their rhythm before the window opens
             app.runtime.stats = _bounded_stats()  # window starts now (a reference swap)
             app.cell.exchange_ns.clear()
             if poller is not None:
                 poller.record.set()
+            for f in flooders:
+                f.record.set()
             time.sleep(seconds)  # the measurement window itself (not a wait on a condition)
             stats = app.runtime.stats
             exchange = list(app.cell.exchange_ns)
             if app.cell.state is not State.EXECUTE:
                 print(f"  (note: the window ended in {app.cell.state.name})")
+            if flooders:
+                print(f"  (flood: {sum(len(f.rtt_ms) for f in flooders)} reads in the window)")
+            if sub is not None:
+                print(f"  (OPC UA: {sub.notifications} data-change notifications)")
         finally:
+            for f in flooders:
+                f.quit.set()
+                f.join(5)
+            if sub is not None:
+                sub.quit.set()
+                sub.join(10)
             if poller is not None:
                 poller.quit.set()
                 poller.join(5)
@@ -145,9 +210,16 @@ def main() -> None:
     print(f"scan period {cfg.scan.period_s * 1e3:.1f} ms, pace 1, window {args.seconds:g} s of Execute each\n")
     print(row("bare runtime (no serve, no server)", bare_runtime(cfg, args.seconds)))
     results = {}
-    for label, poll in (("serve, no client", None), ("serve, line polling every 10 ms", 0.010),
-                        ("serve, client polling flat out", 0.0)):
-        stats, rtt, exchange = serve_window(cfg, args.seconds, poll)
+    conditions = (
+        ("serve, no client", dict(poll_s=None)),
+        ("serve, line polling every 10 ms", dict(poll_s=0.010)),
+        ("serve, client polling flat out", dict(poll_s=0.0)),
+        ("serve, line 10 ms + 2-client Modbus flood", dict(poll_s=0.010, flood=2)),
+        ("serve+OPC UA, no OPC UA client", dict(poll_s=0.010, opcua=True)),
+        ("serve+OPC UA, subscribed client", dict(poll_s=0.010, opcua=True, subscribe=True)),
+    )
+    for label, kw in conditions:
+        stats, rtt, exchange = serve_window(cfg, args.seconds, **kw)  # type: ignore[arg-type]
         results[label] = (stats, rtt, exchange)
         print(row(label, stats))
     print()
@@ -158,7 +230,7 @@ def main() -> None:
     print()
     for label, (_, _, exchange) in results.items():
         ex = [x / 1000 for x in exchange]
-        print(f"status build + exchange() per scan ({label[7:]}): median {statistics.median(ex):.1f} us, "
+        print(f"status publish + take per scan ({label}): median {statistics.median(ex):.1f} us, "
               f"p99 {pct(ex, 99):.1f} us")
 
 

@@ -1,7 +1,18 @@
-# cablecell — the line interface (Modbus TCP server in the cell).
+# cablecell — the line interface: Modbus TCP and OPC UA servers in the cell (docs/line_interface.md).
 line:
-  host: 127.0.0.1
+  host: 127.0.0.1             # Modbus listen address; every interface only when written as 0.0.0.0 (a warning says so)
   port: 5020                  # 502 needs root on most systems; set 502 on the cell
   device_id: 1
-  heartbeat_timeout_s: 1.0    # line_heartbeat unchanged this long → an executing cell goes to Held
+  heartbeat_timeout_s: 1.0    # line_heartbeat unchanged this long → a Modbus-started cycle goes to Held (fault 12)
   cell_heartbeat_s: 0.05      # cell_heartbeat increments at this period
+  max_connections: 32         # Modbus connections at once; more are closed at accept and counted
+  idle_timeout_s: 60.0        # a Modbus connection silent this long is closed
+  refused_log_interval_s: 10.0  # refused connections are logged at most once per interval (with a count)
+  allowed_clients: null       # addresses/networks that may connect (Modbus and OPC UA), e.g. [10.0.0.5, 10.0.1.0/24]; null: any
+  command_clients: null       # of those, who may command (Modbus writes, OPC UA methods); the others read only; null: all
+  opcua_namespace_uri: urn:cablecell:line
+  opcua_session_timeout_s: 10.0   # the OPC UA session that started a cycle, gone this long → Held (fault 12)
+  opcua_users: {}             # user name: password (optional; anonymous sessions are allowed besides)
+  opcua_command_users: null   # OPC UA user names that may command ("anonymous" for anonymous sessions); null: all
+  opcua_certificate: null     # DER/PEM server certificate for a non-loopback endpoint; null: generated into STATE_DIR/opcua/
+  opcua_private_key: null

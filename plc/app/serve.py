@@ -1,156 +1,271 @@
-"""`cablecell serve`: the cell runs continuously under PackML, commanded by the line PLC over Modbus.
+"""`cablecell serve`: the cell runs continuously under PackML, commanded by the line over Modbus and/or
+OPC UA, with Prometheus metrics, logs and a production record.
 
-The application: the line server, the target, the scan runtime and the line cell (plc/line/cell.py)
-composed and run until stopped."""
+Two processes (DESIGN §4.4): this one scans (target, runtime, the line cell of plc/line/cell.py) and
+writes the production record; the line-server process (plc/line/server_process.py, started here as
+`python -m plc.app.line_process`) runs the Modbus, OPC UA and metrics servers. They exchange the
+status snapshot and the command queue through shared memory (plc/line/link.py), so no client and
+no interpreter lock can delay the scan. The line-server process dies with this one; if it dies on
+its own, it is started again (a moving cell is held meanwhile: fault 12).
+"""
 
 from __future__ import annotations
 
 import contextlib
-import queue
+import importlib
+import ipaddress
+import logging
+import os
 import signal
+import subprocess
 import sys
 import threading
+import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any
+from urllib.parse import urlparse
 
 from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_OK
 from plc.app.registry import make_program, make_target
 from plc.app.run import reference_swing_time, scan_config_for
-from plc.config.schema import CellConfig
+from plc.config.schema import WILDCARD_HOSTS, CellConfig
 from plc.core.images import SAFE_OUTPUT
 from plc.core.target import Target, TargetError
-from plc.line.cell import STATS_WINDOW, LineCell
-from plc.line.modbus_server import LineServer, LineServerError
+from plc.line.cell import STATS_WINDOW, LineCell, NullTrace
+from plc.line.link import ScanLink
 from plc.line.packml import State
-from plc.line.persistence import LineTotals, ServeError
+from plc.line.persistence import LineState, ServeError
 from plc.line.planning import CyclePlanner
+from plc.line.record import ProductionRecord, check_writable
+from plc.line.server_process import ServerOptions
 from plc.record.energy import EnergyMeter
 from plc.runtime.inject import InjectError, Injection, parse_injections
 from plc.runtime.scan import ScanRuntime, ScanStats
 
+log = logging.getLogger(__name__)
+
 STATE_FILE = "line_state.json"
-DEFAULT_STATE_DIR = Path("runs") / "serve"
 FOREVER_S = 1e9  # the runtime's cell-time limit when serving (≈ 30 years)
+LINE_START_TIMEOUT_S = 120.0  # the line-server process imports asyncua and builds its address space
+LINE_STOP_TIMEOUT_S = 15.0
+SUPERVISE_PERIOD_S = 0.5
+REPO = Path(__file__).resolve().parents[2]
 
 
-# -- progress output ----------------------------------------------------------------------------
-class LinePrinter:
-    """State-change lines on stdout from a thread of their own: a slow or full stdout pipe must
-    never block the scan (the scan only puts a string on a queue)."""
-
-    def __init__(self, stream: Any = None) -> None:
-        self._stream = stream if stream is not None else sys.stdout
-        self._q: queue.SimpleQueue[str | None] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, name="serve-printer", daemon=True)
-        self._thread.start()
-
-    def __call__(self, line: str) -> None:
-        self._q.put(line)
-
-    def _run(self) -> None:
-        while (line := self._q.get()) is not None:
-            try:
-                self._stream.write(line + "\n")
-                self._stream.flush()
-            except (OSError, ValueError):  # stdout closed: the cell keeps running regardless
-                pass
-
-    def close(self) -> None:
-        self._q.put(None)
-        self._thread.join(2.0)
+def default_state_dir() -> Path:
+    """The per-user state directory: $XDG_STATE_HOME/cablecell, else ~/.local/state/cablecell."""
+    base = os.environ.get("XDG_STATE_HOME")
+    root = Path(base) if base and Path(base).is_absolute() else Path.home() / ".local" / "state"
+    return root / "cablecell"
 
 
-class _NullTrace:
-    """serve keeps no per-scan trace: TraceWriter holds every row in memory, which a process that
-    runs for days cannot afford. Duck-types the runtime's use of TraceWriter."""
+class _LatenessTap(deque[int]):
+    """The runtime's lateness ring, which also hands each sample to the metrics (through the link)."""
 
-    def record(self, *args: object) -> None:
-        pass
+    def __init__(self, link: ScanLink | None) -> None:
+        super().__init__(maxlen=STATS_WINDOW)
+        self._link = link
 
-    def flush(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _bounded_stats() -> ScanStats:
-    return ScanStats(exec_ns=deque(maxlen=STATS_WINDOW), lateness_ns=deque(maxlen=STATS_WINDOW))  # type: ignore[arg-type]
+    def append(self, ns: int) -> None:
+        super().append(ns)
+        if self._link is not None:
+            self._link.push_lateness(ns * 1e-9)
 
 
-# -- the application --------------------------------------------------------------------------------
+def _bounded_stats(link: ScanLink | None = None) -> ScanStats:
+    return ScanStats(exec_ns=deque(maxlen=STATS_WINDOW), lateness_ns=_LatenessTap(link))  # type: ignore[arg-type]
+
+
+# -- options ----------------------------------------------------------------------------------------
 @dataclass(frozen=True, slots=True)
 class ServeOptions:
     target: str = "fmu"
-    host: str | None = None  # None: cfg.line
+    host: str | None = None  # Modbus; None: cfg.line
     port: int | None = None
+    modbus: bool | None = None  # None: on when host/port are given or OPC UA is not asked for
+    opcua: str | None = None  # opc.tcp://HOST:PORT
+    metrics: tuple[str, int] | None = None
     pace: float = 1.0
-    state_dir: Path = DEFAULT_STATE_DIR
+    state_dir: Path | None = None  # None: default_state_dir()
+    keep_cycles: int = 100
     max_cycles: int = 0  # 0: serve until stopped
     injections: tuple[Injection, ...] = ()
     can_log: Path | None = None
+    log_level: str = "INFO"
+    log_file: Path | None = None
+    log_format: str = "text"
+
+    @property
+    def modbus_enabled(self) -> bool:
+        if self.modbus is not None:
+            return self.modbus
+        return self.opcua is None or self.host is not None or self.port is not None
 
 
+# -- the application --------------------------------------------------------------------------------
 class ServeApp:
-    """`start()` (target, Modbus server, cell), `run()` the paced scan until `stop()` or max_cycles,
-    `close()` (safe outputs, server stopped, target closed). Tests run `run()` on a thread."""
+    """`start()` (target, cell, line-server process), `run()` the paced scan until `stop()` or
+    max_cycles, `close()` (safe outputs, line servers stopped, target closed). Tests run `run()` on a
+    thread."""
 
-    def __init__(self, cfg: CellConfig, opts: ServeOptions, log: Callable[[str], None] | None = None) -> None:
+    def __init__(self, cfg: CellConfig, opts: ServeOptions) -> None:
         if opts.target == "hw" and opts.pace != 1.0:
             raise ServeError("--pace must be 1 on the real cell (its time is the wall clock)")
         if not opts.pace > 0:
             raise ServeError(f"--pace {opts.pace}: must be > 0")
+        if opts.max_cycles < 0:
+            raise ServeError(f"--max-cycles {opts.max_cycles}: must be ≥ 0 (0: serve until stopped)")
+        if opts.keep_cycles < 0:
+            raise ServeError(f"--keep-cycles {opts.keep_cycles}: must be ≥ 0")
         self.cfg = cfg
         self.opts = opts
-        self._printer: LinePrinter | None = None
-        if log is None:
-            self._printer = LinePrinter()
-            log = self._printer
-        self.log = log
-        self.state_path = opts.state_dir / STATE_FILE
-        self.totals = LineTotals.load(self.state_path)
+        self.state_dir = opts.state_dir if opts.state_dir is not None else default_state_dir()
+        check_writable(self.state_dir)
+        self.state_path = self.state_dir / STATE_FILE
+        self.line_state = LineState.load(self.state_path)
+        self.record = ProductionRecord(self.state_dir, opts.keep_cycles)
+        self.record.load()
+        if self.line_state.legacy:
+            log.warning("%s is from an older serve: the counts now come from %s", self.state_path, self.record.path)
         self._stop = threading.Event()
         self.ready = threading.Event()  # set once listening (tests wait on it)
         self.stopped = threading.Event()
         self.target: Target | None = None
-        self.server: LineServer | None = None
+        self.link: ScanLink | None = None
         self.cell: LineCell | None = None
         self.runtime: ScanRuntime | None = None
         self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="serve-worker")
         self.error: BaseException | None = None
+        self.line_process: subprocess.Popen[bytes] | None = None
+        self.line_restarts = 0
+        self._ports: dict[str, int] = {}
+        self._supervisor: threading.Thread | None = None
+        self._closing = False
+
+    # -- addresses ---------------------------------------------------------------------------------
+    @property
+    def modbus_host(self) -> str:
+        return self.opts.host if self.opts.host is not None else self.cfg.line.host
 
     @property
     def address(self) -> tuple[str, int]:
-        assert self.server is not None
-        return self.server.address
+        """The Modbus server's bound (host, port)."""
+        if not self._ports.get("modbus"):
+            raise ServeError("no Modbus server")
+        return self.modbus_host, self._ports["modbus"]
 
+    @property
+    def opcua_endpoint(self) -> str:
+        if not self._ports.get("opcua") or self.opts.opcua is None:
+            raise ServeError("no OPC UA server")
+        host = urlparse(self.opts.opcua).hostname or "127.0.0.1"
+        return f"opc.tcp://{_netloc(host, self._ports['opcua'])}"
+
+    @property
+    def metrics_address(self) -> tuple[str, int]:
+        if not self._ports.get("metrics") or self.opts.metrics is None:
+            raise ServeError("no metrics server")
+        return self.opts.metrics[0], self._ports["metrics"]
+
+    # -- lifecycle ---------------------------------------------------------------------------------
     def start(self) -> None:
         cfg, opts = self.cfg, self.opts
+        for module in ("plc.methods.swing", "plc.methods.ptp"):
+            # everything the scan needs is imported now: a deferred import on the scan thread can
+            # fail (out of file descriptors) or take milliseconds
+            importlib.import_module(module)
         self.target = make_target(cfg, opts.target, opts.can_log, opts.pace)
         self.target.start()
-        self.server = LineServer(cfg, host=opts.host, port=opts.port)
-        try:
-            self.server.start()
-        except LineServerError as exc:
-            raise ServeError(str(exc)) from exc
+        self.link = ScanLink()
         planner = CyclePlanner(cfg, self.worker, reference_swing_time)
-        self.cell = LineCell(cfg, self.target, self.server, planner, self.worker,
-                             self.state_path, self.totals, list(opts.injections), self.log, make_program)
-        # The program slot holds the PackML cell; meter and trace are swapped per cycle / unused.
-        self.runtime = ScanRuntime(self.target, self.cell, EnergyMeter(cfg), _NullTrace(),
+        self.cell = LineCell(cfg, self.target, self.link, planner, self.worker, self.record, self.line_state,
+                             self.state_path, list(opts.injections), make_program)
+        # The program slot holds the PackML cell; meter and trace are swapped per cycle.
+        self.runtime = ScanRuntime(self.target, self.cell, EnergyMeter(cfg), NullTrace(),
                                    cfg.scan.period_s, pace=opts.pace, watchdog_overruns=cfg.scan.watchdog_overruns)
-        self.runtime.stats = _bounded_stats()
+        self.runtime.stats = _bounded_stats(self.link)
         self.cell.runtime = self.runtime
-        host, port = self.server.address
-        self.log(f"listening on {host}:{port}")
-        self.log(f"[serve] target {self.target.name}, pace {opts.pace:g}, state {self.state_path} "
-                 f"(cycles_done {self.totals.cycles_done}), PackML {self.cell.state.name.title()}")
+        self._spawn_line()
+        self._supervisor = threading.Thread(target=self._supervise, name="serve-supervisor", daemon=True)
+        self._supervisor.start()
+        t = self.record.totals
+        log.info("target %s, pace %g, state %s (cycles_done %d), PackML %s", self.target.name, opts.pace,
+                 self.state_dir, t.cycles_done, self.cell.state.name.title())
         self.ready.set()
+
+    def _line_options(self) -> ServerOptions:
+        opts, link = self.opts, self.link
+        assert link is not None
+        t = self.record.totals
+        return ServerOptions(
+            link=_names(link),
+            config=self.cfg.model_dump(mode="json"), parent_pid=os.getpid(),
+            modbus=(self.modbus_host, self.opts.port if self.opts.port is not None else self.cfg.line.port)
+            if opts.modbus_enabled else None,
+            opcua=opts.opcua, metrics=opts.metrics, state_dir=str(self.state_dir),
+            log_level=opts.log_level, log_file=str(opts.log_file) if opts.log_file else None,
+            log_format=opts.log_format,
+            metrics_totals={"cycles_done": t.cycles_done, "energy_total_J": t.energy_total_J,
+                            "supply_energy_total_J": t.supply_energy_total_J},
+        )
+
+    def _spawn_line(self, restart: bool = False) -> None:
+        link = self.link
+        assert link is not None
+        link.reset_inputs_for_restart()
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
+        proc = subprocess.Popen([sys.executable, "-m", "plc.app.line_process"], stdin=subprocess.PIPE, env=env)
+        assert proc.stdin is not None
+        proc.stdin.write(self._line_options().to_json().encode())
+        proc.stdin.close()
+        self.line_process = proc
+        deadline = time.monotonic() + LINE_START_TIMEOUT_S
+        while not link.ready:
+            failure = link.failure
+            if failure is not None or proc.poll() is not None or time.monotonic() > deadline:
+                self._end_line(proc)
+                why = failure or ("the line-server process exited" if proc.poll() is not None
+                                  else f"the line servers did not start within {LINE_START_TIMEOUT_S:g} s")
+                raise ServeError(why)
+            time.sleep(0.01)
+        self._ports = link.ports()
+        what = []
+        if self._ports.get("modbus"):
+            what.append(f"Modbus {_netloc(self.modbus_host, self._ports['modbus'])}")
+        if self._ports.get("opcua"):
+            what.append(f"OPC UA {self.opcua_endpoint}")
+        if self._ports.get("metrics"):
+            what.append(f"metrics http://{_netloc(self.metrics_address[0], self._ports['metrics'])}/metrics")
+        log.info("line servers %s (pid %d): %s", "restarted" if restart else "started", proc.pid, ", ".join(what))
+
+    def _supervise(self) -> None:
+        """Start the line-server process again if it dies on its own (its ports are free then)."""
+        while not self._stop.wait(SUPERVISE_PERIOD_S):
+            proc = self.line_process
+            if proc is None or self._closing or proc.poll() is None:
+                continue
+            log.error("the line-server process (pid %d) ended with status %s: starting it again",
+                      proc.pid, proc.returncode)
+            self.line_restarts += 1
+            try:
+                self._spawn_line(restart=True)
+            except ServeError as exc:
+                log.error("the line servers could not be started again: %s (retrying)", exc)
+
+    def _end_line(self, proc: subprocess.Popen[bytes]) -> None:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(LINE_STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(LINE_STOP_TIMEOUT_S)
 
     def run(self) -> None:
         """The paced scan until stop() or max_cycles completed cycles; then close()."""
@@ -185,21 +300,31 @@ class ServeApp:
     def close(self) -> None:
         if self.stopped.is_set():
             return
+        self._closing = True
+        self._stop.set()
         try:
             if self.target is not None:
                 with contextlib.suppress(TargetError):
                     self.target.write(SAFE_OUTPUT)  # drives off, coils off: the normally-on brakes hold
+            self.worker.shutdown(wait=True, cancel_futures=False)  # the record's last lines are written
             if self.cell is not None:
-                self.log(f"[serve] stopped in {self.cell.state.name.title()}, "
-                         f"cycles_done {self.cell.totals.cycles_done}")
-            if self.server is not None:
-                self.server.stop()
-            self.worker.shutdown(wait=True, cancel_futures=True)
+                log.info("stopped in %s, cycles_done %d", self.cell.state.name.title(),
+                         self.record.totals.cycles_done)
+            if self.link is not None:
+                self.link.request_stop()
+            if self.line_process is not None:
+                try:
+                    self.line_process.wait(LINE_STOP_TIMEOUT_S)
+                except subprocess.TimeoutExpired:
+                    self._end_line(self.line_process)
+            if self._supervisor is not None:
+                self._supervisor.join(5)
             if self.target is not None:
                 self.target.close()
         finally:
-            if self._printer is not None:
-                self._printer.close()
+            if self.link is not None:
+                self.link.close()
+                self.link = None
             self.stopped.set()
 
     # -- diagnostics (tests, benchmarks) ---------------------------------------------------------
@@ -221,28 +346,72 @@ class ServeApp:
         }
 
 
-def parse_hostport(text: str) -> tuple[str, int]:
+def _names(link: ScanLink) -> dict[str, str]:
+    n = link.names
+    return {"status": n.status, "inputs": n.inputs, "commands": n.commands, "verdicts": n.verdicts,
+            "lateness": n.lateness}
+
+
+def _netloc(host: str, port: int) -> str:
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+# -- the command line -------------------------------------------------------------------------------
+def check_host(host: str, what: str) -> None:
+    """One line (ServeError) for an empty or malformed host; a warning for a wildcard one."""
+    if not host.strip():
+        raise ServeError(f"{what}: empty host; write 0.0.0.0 to listen on every interface (open to the network)")
+    bare = host.strip("[]")
+    try:
+        ipaddress.ip_address(bare)
+    except ValueError:
+        if not all(part and len(part) <= 63 and part.replace("-", "").isalnum() for part in bare.split(".")):
+            raise ServeError(f"{what}: {host!r} is not an address or host name") from None
+    if bare in WILDCARD_HOSTS:
+        log.warning("%s listens on every interface (%s): the port is open to the network", what, host)
+
+
+def parse_hostport(text: str, option: str = "--modbus") -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
-    if not sep or not host:
-        raise ServeError(f"--modbus {text!r}: expected HOST:PORT, e.g. 127.0.0.1:5020")
+    if not sep:
+        raise ServeError(f"{option} {text!r}: expected HOST:PORT, e.g. 127.0.0.1:5020")
     try:
         number = int(port)
     except ValueError:
-        raise ServeError(f"--modbus {text!r}: port {port!r} is not a number") from None
+        raise ServeError(f"{option} {text!r}: port {port!r} is not a number") from None
     if not 0 <= number <= 65535:
-        raise ServeError(f"--modbus {text!r}: port must be 0-65535 (0 picks a free one)")
-    return host, number
+        raise ServeError(f"{option} {text!r}: port must be 0-65535 (0 picks a free one)")
+    check_host(host, option)
+    return host.strip("[]"), number
 
 
-def options_from_args(args: Any) -> ServeOptions:
+def parse_opcua(text: str) -> str:
+    url = urlparse(text)
+    try:
+        port = url.port
+    except ValueError:
+        port = None
+    if url.scheme != "opc.tcp" or url.hostname is None or port is None:
+        raise ServeError(f"--opcua {text!r}: expected opc.tcp://HOST:PORT, e.g. opc.tcp://127.0.0.1:4840")
+    check_host(url.hostname, "--opcua")
+    return text
+
+
+def options_from_args(args: Any, cfg: CellConfig) -> ServeOptions:
     host, port = parse_hostport(args.modbus) if args.modbus else (None, None)
+    if host is None and (args.modbus or not args.opcua):
+        check_host(cfg.line.host, "line.host")
+    opcua = parse_opcua(args.opcua) if args.opcua else None
+    metrics = parse_hostport(args.metrics, "--metrics") if args.metrics else None
     try:
         injections = tuple(parse_injections(args.inject, args.target))
     except InjectError as exc:
         raise ServeError(str(exc)) from exc
-    return ServeOptions(target=args.target, host=host, port=port, pace=args.pace,
-                        state_dir=args.state_dir or DEFAULT_STATE_DIR, max_cycles=args.max_cycles,
-                        injections=injections, can_log=args.can_log)
+    return ServeOptions(target=args.target, host=host, port=port, modbus=True if args.modbus else None,
+                        opcua=opcua, metrics=metrics, pace=args.pace, state_dir=args.state_dir,
+                        keep_cycles=args.keep_cycles, max_cycles=args.max_cycles, injections=injections,
+                        can_log=args.can_log, log_level=args.log_level, log_file=args.log_file,
+                        log_format=args.log_format)
 
 
 @contextlib.contextmanager
@@ -265,8 +434,18 @@ def _stop_on_signals(app: ServeApp) -> Iterator[None]:
 
 def serve(cfg: CellConfig, args: Any) -> int:
     """The `cablecell serve` verb."""
+    from plc.app.logs import setup_from_args
+
+    handle = setup_from_args(args)
     try:
-        opts = options_from_args(args)
+        return _serve(cfg, args)
+    finally:
+        handle.stop()
+
+
+def _serve(cfg: CellConfig, args: Any) -> int:
+    try:
+        opts = options_from_args(args, cfg)
         app = ServeApp(scan_config_for(cfg, opts.target, quiet=False), opts)
     except ServeError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
@@ -281,5 +460,16 @@ def serve(cfg: CellConfig, args: Any) -> int:
         except BaseException:
             app.close()
             raise
+        # where the line finds the cell (stdout: CLI results)
+        if app._ports.get("modbus"):
+            print(f"listening on {_netloc(*app.address)}", flush=True)
+        if app._ports.get("opcua"):
+            print(f"opcua on {app.opcua_endpoint}", flush=True)
+        if app._ports.get("metrics"):
+            print(f"metrics on http://{_netloc(*app.metrics_address)}/metrics", flush=True)
+        print(f"state {app.state_dir}", flush=True)
         app.run()
+        cell = app.cell
+        if cell is not None:
+            print(f"stopped in {cell.state.name.title()}, cycles_done {app.record.totals.cycles_done}", flush=True)
     return EXIT_OK

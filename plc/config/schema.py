@@ -209,12 +209,48 @@ class Limits(_Frozen):
     state_timeout_factor: Annotated[float, Field(gt=1)]
 
 
+WILDCARD_HOSTS = frozenset({"0.0.0.0", "::"})
+Seconds = Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)]
+
+
 class Line(_Frozen):
+    """The line interface (config/line.yaml): Modbus, OPC UA, access, limits."""
+
     host: str
     port: Annotated[int, Field(ge=1, le=65535)]
     device_id: Annotated[int, Field(ge=0, le=247)]
-    heartbeat_timeout_s: Pos
-    cell_heartbeat_s: Pos
+    heartbeat_timeout_s: Seconds
+    cell_heartbeat_s: Seconds
+    max_connections: Annotated[int, Field(ge=1, le=10_000)] = 32
+    idle_timeout_s: Seconds = 60.0
+    refused_log_interval_s: Seconds = 10.0
+    allowed_clients: tuple[str, ...] | None = None  # None: any address may connect
+    command_clients: tuple[str, ...] | None = None  # None: every allowed client may command
+    opcua_namespace_uri: str = "urn:cablecell:line"
+    opcua_session_timeout_s: Seconds = 10.0
+    opcua_users: dict[str, str] = Field(default_factory=dict)
+    opcua_command_users: tuple[str, ...] | None = None  # None: every session may command
+    opcua_certificate: str | None = None
+    opcua_private_key: str | None = None
+
+    @model_validator(mode="after")
+    def _checked(self) -> Line:
+        import ipaddress
+
+        if not self.host.strip():
+            raise _Keyed("line.host", "empty: write 0.0.0.0 to listen on every interface (open to the network)")
+        for key in ("allowed_clients", "command_clients"):
+            for entry in getattr(self, key) or ():
+                try:
+                    ipaddress.ip_network(entry.strip(), strict=False)
+                except ValueError:
+                    raise _Keyed(f"line.{key}",
+                                 f"{entry!r} is not an address or network (e.g. 10.0.0.5, 10.0.0.0/24)") from None
+        if not self.opcua_namespace_uri.strip():
+            raise _Keyed("line.opcua_namespace_uri", "empty")
+        if (self.opcua_certificate is None) != (self.opcua_private_key is None):
+            raise _Keyed("line.opcua_certificate", "give opcua_certificate and opcua_private_key together, or neither")
+        return self
 
 
 IPv4 = Annotated[str, Field(pattern=r"^\d{1,3}(\.\d{1,3}){3}$")]

@@ -21,6 +21,9 @@ class FaultCode(IntEnum):
     CAN_LOST = 11         # CAN bus error
     LINE_HEARTBEAT = 12   # line PLC heartbeat stale (→ Held, not a cell fault)
     TASK_TIMEOUT = 13     # the whole cycle exceeded task.timeout_s
+    INFEASIBLE_TASK = 14  # the cycle asked for cannot be planned on this config (a Start that cannot run)
+    RECORD_FAILED = 15    # serve: the production record could not be written (the cycle is not counted)
+    OVERLOAD = 16         # the mass estimated at lift-off exceeds the cell's rating (the box is set down)
     PLANT = 20            # the plant FMU refused a step or failed
 
 

@@ -3,16 +3,23 @@
 Coordination only. The pieces are the ones `cablecell run` uses: `ScanRuntime` paces the scan
 (absolute deadlines, --pace factor, overrun and lateness statistics, watchdog), `make_program`
 builds a fresh swing or PTP program per cycle, `EnergyMeter` measures each cycle, the target is
-the FMU / virtual / real cell, and `LineServer` is the Modbus TCP server beside the scan.
+the FMU / virtual / real cell, and the line servers (Modbus, OPC UA, metrics) run in the line-server
+process on the other side of a shared-memory link (plc/line/link.py).
 
 `LineCell` is what the runtime scans in place of a bare program. Per scan it:
-  1. acts on the line's commands taken at the previous scan's exchange (one command per scan),
-     and on a stale line heartbeat;
+  1. acts on the line's request taken at the previous scan's exchange (one per scan: a command from
+     Modbus or OPC UA, or a lost OPC UA session), and on a stale liveness guard: a cycle started
+     over Modbus is held by a stale Modbus heartbeat, one started over OPC UA by the loss of its
+     session, any cycle by a silent line-server process (Held, fault 12);
   2. runs the current PackML state: the task program in Execute, a safe or bring-to-rest output
-     image in the other states, the scenario reset in Resetting, the durable counter write in
-     Completing;
-  3. publishes the status and takes the next commands in one `exchange()` (one lock, no network
-     I/O on the scan thread).
+     image in the other states, the scenario reset in Resetting; Completing ends once the cycle's
+     line is durable in the production record (plc/line/record.py, written on the worker thread);
+  3. publishes the status and takes the next request (shared memory: no system call, no lock the
+     other process could hold).
+
+Every finished cycle (completed, stopped, aborted) gets a line in `STATE_DIR/cycles.jsonl` and a run
+directory (summary.json, trace.csv) under `STATE_DIR/cycles/`. `cycles_done` on the line changes only
+once the line is fsync'd; a record that cannot be written is fault 15 (record_failed, Aborted).
 
 Hold/Unhold: the program is *paused*, not scanned with overridden outputs. Scanning it while the
 plant is braked would let its monitors see a box that does not follow its profiles (position
@@ -30,11 +37,17 @@ the program had released, holding velocity 0 until each reports released, then t
 from __future__ import annotations
 
 import contextlib
+import datetime
+import logging
+import os
+import shutil
 import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from plc.config.schema import CellConfig, ConfigError
 from plc.control.commands import brake_then_off, release_then, velocity
@@ -42,20 +55,25 @@ from plc.core.faults import FaultCode, FaultRecord
 from plc.core.images import SAFE_COMMAND, SAFE_OUTPUT, DriveMode, InputImage, OutputImage
 from plc.core.scanned import Scanned
 from plc.core.target import Target, TargetError
-from plc.line.modbus_server import LineServer
+from plc.line.link import FAULT_SLOTS, LINE_STALE_S, ST, STATUS_LEN, Kind, LineInputs, LineRequest, ScanLink, Source
 from plc.line.packml import Command, PackML, State
-from plc.line.persistence import LineTotals
+from plc.line.persistence import LineState
 from plc.line.planning import CyclePlan, CyclePlanner
-from plc.line.registers import M_PER_01MM, CellStatus, LineCommands
+from plc.line.record import ProductionRecord, RecordError, Totals
 from plc.program.frame import Program
 from plc.program.fsm import TaskState
 from plc.record.energy import EnergyMeter
+from plc.record.files import write_json_atomic
+from plc.record.summary import build_summary
+from plc.record.trace import TraceWriter
 from plc.runtime.inject import InjectError, Injection, Injector
-from plc.runtime.scan import ScanRuntime
+from plc.runtime.scan import ScanRuntime, ScanStats
+
+log = logging.getLogger(__name__)
 
 STATS_WINDOW = 200_000  # scans of timing statistics kept: serve runs for days, memory must not grow
 SETTLE_S = 1.0  # cell time an acting state may wait for the brakes before it is a fault
-STATS_WINDOW = 200_000  # scans of timing statistics kept: serve runs for days, memory must not grow
+TRACE_MAX_ROWS = 300_000  # a cycle's trace in memory (5 min of 1 ms scans; a longer hold is cut off)
 # Pendulum phases of the swing method: gravity drives the box; a hold waits for their end.
 BALLISTIC = frozenset({TaskState.SWING, TaskState.SLIDE})
 # States in which a cycle is in progress (an Abort here is an operator/line e-stop, fault 1).
@@ -63,25 +81,95 @@ CYCLE_STATES = frozenset({State.STARTING, State.EXECUTE, State.HOLDING, State.HE
 # States in which drives may be enabled: a watchdog trip here can let the load move unsupervised.
 MOTION_STATES = frozenset({State.EXECUTE, State.HOLDING, State.UNHOLDING, State.STOPPING})
 
+
+class NullTrace:
+    """No per-scan trace (between cycles). Duck-types the runtime's use of TraceWriter."""
+
+    def record(self, *args: object) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class CycleTrace(TraceWriter):
+    """One cycle's trace in memory (a tuple append per scan), written out after the cycle; capped."""
+
+    def __init__(self, truth_names: tuple[str, ...]) -> None:
+        super().__init__(None, truth_names, 1e9)
+        self.truth_names = truth_names
+        self.truncated = False
+
+    def record(self, img: InputImage, out: OutputImage, state: int, monitor: int, truth: tuple) -> None:
+        if len(self._raw) < TRACE_MAX_ROWS:
+            self._raw.append((img, out, state, monitor, truth))
+        else:
+            self.truncated = True
+
+
+class _TargetSnapshot:
+    """What build_summary reads of the target, taken in the scan thread at the cycle's end (the worker
+    thread must never touch the live target)."""
+
+    def __init__(self, target: Target) -> None:
+        self.name = target.name
+        self.simulated_time = target.simulated_time
+        self._truth = target.truth() if target.simulated_time else None
+        self._io = target.io_counters()
+
+    def truth(self) -> dict[str, float] | None:
+        return self._truth
+
+    def io_counters(self) -> dict[str, int]:
+        return self._io
+
+
+@dataclass
+class _FinishedCycle:
+    """Everything the worker needs to record one finished cycle (the scan no longer touches it)."""
+
+    cfg: CellConfig
+    controller: str
+    program: Program
+    meter: EnergyMeter
+    trace: CycleTrace
+    injector: Injector
+    target: _TargetSnapshot
+    stats: ScanStats
+    started: datetime.datetime
+    ended: datetime.datetime
+    completed: bool
+    fault: FaultCode
+    box: tuple[float, float]
+    summary: dict[str, Any] | None = None
+    cycle: int = 0
+
+
+def _iso(t: datetime.datetime) -> str:
+    return t.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
 # -- the PackML cell: what the runtime scans ----------------------------------------------------
 class LineCell(Scanned):
     """PackML around the task program; program-shaped for ScanRuntime (scan, state, last_monitor,
     fault, request_fault, finished). Owned by the scan thread; `snapshot()` is safe from others."""
 
-    def __init__(self, cfg: CellConfig, target: Target, server: LineServer, planner: CyclePlanner,
-                 worker: ThreadPoolExecutor, state_path: Path, totals: LineTotals,
-                 injections: list[Injection], log: Callable[[str], None],
+    def __init__(self, cfg: CellConfig, target: Target, link: ScanLink, planner: CyclePlanner,
+                 worker: ThreadPoolExecutor, record: ProductionRecord, line_state: LineState, state_path: Path,
+                 injections: list[Injection],
                  make_program: Callable[[CellConfig, str, float | None], Program]) -> None:
         self.cfg = cfg
         self.make_program = make_program  # the composition root's program registry
         self.target = target
-        self.server = server
+        self.link = link
         self.planner = planner
         self.worker = worker
+        self.record = record
         self.state_path = state_path
-        self.totals = totals
+        self.totals: Totals = record.totals  # what the line sees: only ever what the record holds
         self.injections = injections
-        self.log = log
         self.period_s = cfg.scan.period_s
         self.meter: EnergyMeter | None = None  # the present cycle's, installed in the runtime
         self.runtime: ScanRuntime | None = None  # set by ServeApp (the meter is swapped per cycle)
@@ -99,16 +187,32 @@ class LineCell(Scanned):
         self._paused = False
         self._hold_from: OutputImage = SAFE_OUTPUT  # what the program commanded when the hold began
         self._dirty = False  # the plant has been moved since the last scenario reset
-        self._save: Future[None] | None = None
+        self._save: Future[Totals] | None = None  # the completed cycle's record line, being made durable
+        self._cycle_t0: datetime.datetime | None = None
+        self._cycle_scans0 = 0
+        self._cycle_overruns0 = 0
+        self._cycle_wall0 = 0.0
+        self._last_cycle_wall_s = 0.0
+        self._firings_seen = 0
+        self.trace: CycleTrace | None = None
         # line interface
-        self._cmds: LineCommands | None = None
+        self._inputs: LineInputs | None = None
         self._ack = 0
         self._nak = 0
+        self._guard: Source | None = None  # which server's liveness guards the cycle (the one that started it)
+        self._line_gone_logged = False
         self._hold_fault = FaultCode.NONE  # why the cell is held (12: line heartbeat), not a PackML fault
         self._pending_fault: FaultCode | None = None
         self._hb_t0 = time.monotonic()
         self._hb_period_s = cfg.line.cell_heartbeat_s
-        self._box = (totals.last_box_x_m, totals.last_box_y_m)
+        self._hb_timeout_s = cfg.line.heartbeat_timeout_s
+        self._box = (self.totals.last_box_x_m, self.totals.last_box_y_m)
+        self.line_state = line_state
+        self._fault_counts = [0] * FAULT_SLOTS
+        for code, n in line_state.fault_counts.items():
+            if 0 <= code < FAULT_SLOTS:
+                self._fault_counts[code] = n
+        self._values = [0.0] * STATUS_LEN
         self._state_scans = 0
         self._released_at: int | None = None  # Unholding: scan count when the brakes reported released
         self._unhold_settle_s = 3 * cfg.controller.impact_filter_s
@@ -117,7 +221,8 @@ class LineCell(Scanned):
         self.watchdog_ignored = 0
         self.exchange_ns: deque[int] = deque(maxlen=STATS_WINDOW)
         self.transitions: deque[tuple[float, State, State, str]] = deque(maxlen=1000)
-        self._cmds = self.server.exchange(self._status())
+        self._publish()
+        self._inputs = self.link.take()
 
     # -- program-shaped interface ------------------------------------------------------------------
     @property
@@ -135,63 +240,113 @@ class LineCell(Scanned):
     def scan(self, img: InputImage) -> OutputImage:
         self._last_img = img
         self._box = (img.camera_x_m, img.camera_y_m)
+        if self._save is not None and self._save.done():
+            self._saved(self._save, img)
         if self._pending_fault is not None:
             self._on_requested_fault(self._pending_fault, img)
             self._pending_fault = None
-        if self._cmds is not None:
-            self._take(self._cmds, img)
+        if self._inputs is not None:
+            self._take(self._inputs, img)
         self._state_scans += 1  # scans in the current state: the acting states' settle timeouts
         out = self._act(img)
         self.out = out
         t0 = time.perf_counter_ns()
-        self._cmds = self.server.exchange(self._status())
+        self._publish()
+        self._inputs = self.link.take()
         self.exchange_ns.append(time.perf_counter_ns() - t0)
         return out
 
     # -- line commands -----------------------------------------------------------------------------
-    def _take(self, cmds: LineCommands, img: InputImage) -> None:
+    def _take(self, inputs: LineInputs, img: InputImage) -> None:
         pm = self.packml
-        if cmds.command is not None:
-            self._command(cmds, img)
-        # A stale line heartbeat holds a moving cell (not a fault: the cell itself is fine).
-        if cmds.heartbeat_stale and pm.state in (State.EXECUTE, State.UNHOLDING) and pm.command(Command.HOLD):
-            self._hold_fault = FaultCode.LINE_HEARTBEAT
-            self._entered(img, f"line heartbeat stale {cmds.heartbeat_age_s:.2f} s")
+        req = inputs.request
+        modbus_stale = inputs.heartbeat_age_s > self._hb_timeout_s
+        line_gone = inputs.line_age_s > LINE_STALE_S
+        if line_gone != self._line_gone_logged:
+            self._line_gone_logged = line_gone
+            if line_gone:
+                log.error("%s the line-server process is silent (%.1f s): no line client can reach the cell",
+                          self._stamp(), inputs.line_age_s)
+            else:
+                log.info("%s the line-server process is back", self._stamp())
+        if req is not None:
+            if req.kind is Kind.SESSION_LOST:
+                if self._guard is Source.OPCUA and pm.state in (State.EXECUTE, State.UNHOLDING) \
+                        and pm.command(Command.HOLD):
+                    self._hold(FaultCode.LINE_HEARTBEAT, img,
+                               f"OPC UA session {req.client} that started the cycle is gone")
+                else:
+                    log.info("%s OPC UA session %s closed (it guards no cycle in motion)", self._stamp(), req.client)
+            else:
+                self._command(req, inputs, img, modbus_stale, line_gone)
+        # A stale liveness guard holds a moving cell (not a fault: the cell itself is fine).
+        if pm.state in (State.EXECUTE, State.UNHOLDING):
+            why = None
+            if line_gone:
+                why = f"line-server process silent {inputs.line_age_s:.2f} s"
+            elif self._guard is Source.MODBUS and modbus_stale:
+                why = f"line heartbeat stale {inputs.heartbeat_age_s:.2f} s"
+            if why is not None and pm.command(Command.HOLD):
+                self._hold(FaultCode.LINE_HEARTBEAT, img, why)
 
-    def _command(self, cmds: LineCommands, img: InputImage) -> None:
+    def _hold(self, code: FaultCode, img: InputImage, why: str) -> None:
+        self._hold_fault = code
+        self._count_fault(code)
+        log.warning("%s hold: %s (fault %d %s)", self._stamp(), why, int(code), code.name.lower(),
+                    extra={"event": "fault", "code": int(code)})
+        self._entered(img, why)
+
+    def _command(self, req: LineRequest, inputs: LineInputs, img: InputImage, modbus_stale: bool,
+                 line_gone: bool) -> None:
         pm = self.packml
-        cmd, seq = cmds.command, cmds.command_seq
-        assert cmd is not None
+        cmd = req.command
         reason: str | None = None
-        if not pm.allowed(cmd):
+        if cmd is None:
+            reason = "not a PackML command"
+        elif not pm.allowed(cmd):
             pm.command(cmd)  # refused: PackML says why and changes nothing
             reason = pm.refusal
-        elif cmd in (Command.START, Command.UNHOLD) and cmds.heartbeat_stale:
+        elif cmd in (Command.START, Command.UNHOLD) and req.source is Source.MODBUS and modbus_stale:
             # motion would be held again at once: a line that is not beating does not start the robot
-            reason = f"{cmd.name.title()} refused: the line heartbeat is stale ({cmds.heartbeat_age_s:.1f} s)"
+            reason = f"{cmd.name.title()} refused: the line heartbeat is stale ({inputs.heartbeat_age_s:.1f} s)"
         elif cmd is Command.START:
-            reason = self._plan(cmds)
-        if reason is not None:
-            self._nak = seq
-            self.log(f"{self._stamp()} refused command {cmd.name.title()} (seq {seq}): {reason}")
+            reason = self._plan(req)
+        name = cmd.name.title() if cmd is not None else "?"
+        if reason is not None or cmd is None:
+            if req.source is Source.MODBUS:
+                self._nak = req.seq
+            self.link.answer(req.ticket, False)
+            log.info("%s refused command %s from %s%s: %s", self._stamp(), name, req.client,
+                     f" (seq {req.seq})" if req.source is Source.MODBUS else "", reason,
+                     extra={"event": "command", "command": name, "result": "refused", "client": req.client})
             return
         if cmd is Command.ABORT and pm.state in CYCLE_STATES:
             pm.fault(FaultCode.ESTOP)  # same transition as Abort; the line sees why (fault 1)
+            self._count_fault(FaultCode.ESTOP)
         else:
             pm.command(cmd)
-        self._ack = seq
+        if req.source is Source.MODBUS:
+            self._ack = req.seq
+        if cmd in (Command.START, Command.UNHOLD):
+            self._guard = req.source
+        self.link.answer(req.ticket, True)
+        log.info("%s accepted command %s from %s%s", self._stamp(), name, req.client,
+                 f" (seq {req.seq})" if req.source is Source.MODBUS else "",
+                 extra={"event": "command", "command": name, "result": "accepted", "client": req.client})
         if cmd in (Command.UNHOLD, Command.STOP, Command.ABORT, Command.HOLD):
             self._hold_fault = FaultCode.NONE  # cleared by these; a commanded hold has no fault behind it
+        if cmd is Command.ABORT and self.program is not None:
+            self._drop_cycle()
         self._entered(img, None)
 
-    def _plan(self, cmds: LineCommands) -> str | None:
+    def _plan(self, req: LineRequest) -> str | None:
         """Validate the cycle the Start asks for before accepting it: a refused Start changes nothing."""
-        counts = round(cmds.target_x_m / M_PER_01MM)
+        counts = req.target_x_01mm
         try:
             cfg = self.planner.config(counts)
         except ConfigError as exc:
             return f"Start refused: {exc}"
-        self.plan = CyclePlan(cfg, cmds.controller_name, counts)
+        self.plan = CyclePlan(cfg, req.controller_name, counts)
         return None
 
     # -- faults ------------------------------------------------------------------------------------
@@ -208,8 +363,19 @@ class LineCell(Scanned):
         if self.program is not None:
             self.program.request_fault(code)
         if self.packml.fault(code):
+            self._count_fault(code)
+            log.error("%s fault %d %s: %s", self._stamp(), int(code), code.name.lower(), why,
+                      extra={"event": "fault", "code": int(code)})
             self._drop_cycle()
             self._entered(img, f"{why}: {code.name.lower()}")
+
+    def _count_fault(self, code: FaultCode) -> None:
+        if 0 < int(code) < FAULT_SLOTS:
+            self._fault_counts[int(code)] += 1
+            state = LineState({c: n for c, n in enumerate(self._fault_counts) if n})
+            self.line_state = state
+            path = self.state_path
+            self.worker.submit(_save_line_state, state, path)
 
     def abort_on_target_error(self, exc: TargetError) -> None:
         """The runtime stopped on a TargetError: the cell aborts and keeps serving the line."""
@@ -219,7 +385,9 @@ class LineCell(Scanned):
         self._fault(FaultCode(exc.code), self._last_img, f"target: {exc}")
 
     def _drop_cycle(self) -> None:
-        """The cycle cannot be resumed (Stop, Abort, fault): forget the program."""
+        """The cycle cannot be resumed (Stop, Abort, fault): record it as not completed, forget it."""
+        if self.program is not None:
+            self._finish_cycle(self.program, completed=False)
         self.program = None
         self.injector = None
 
@@ -260,12 +428,12 @@ class LineCell(Scanned):
             try:
                 ptp_total = fut.result()
             except Exception as exc:  # the PTP baseline can still run: cruise at the lift speed
-                self.log(f"{self._stamp()} no swing reference for PTP ({exc}); PTP runs untimed")
+                log.warning("%s no swing reference for PTP (%s); PTP runs untimed", self._stamp(), exc)
         try:
             program = self.make_program(plan.cfg, plan.controller, ptp_total)
         except ValueError as exc:  # PtpError: the timing cannot be met on this config
-            self.log(f"{self._stamp()} cannot build the {plan.controller} program: {exc}")
-            self._fault(FaultCode.TASK_TIMEOUT, img, "planning")
+            log.error("%s cannot build the %s program: %s", self._stamp(), plan.controller, exc)
+            self._fault(FaultCode.INFEASIBLE_TASK, img, "planning")
             return SAFE_OUTPUT
         self.program = program
         self.last_monitor = 0
@@ -276,9 +444,16 @@ class LineCell(Scanned):
         self._hold_fault = FaultCode.NONE
         self._dirty = True
         self.injector = Injector(self.target, list(self.injections)) if self.injections else None
+        self.meter = EnergyMeter(plan.cfg, paced=not self.target.simulated_time)  # this cycle's only
+        self.trace = CycleTrace(self.target.truth_names() if self.target.simulated_time else ())
         if self.runtime is not None:
-            self.meter = EnergyMeter(plan.cfg, paced=not self.target.simulated_time)  # this cycle's only
             self.runtime.meter = self.meter
+            self.runtime.trace = self.trace
+            self._cycle_scans0 = self.runtime.stats.scans
+            self._cycle_overruns0 = self.runtime.stats.overruns
+        self._cycle_t0 = datetime.datetime.now(datetime.UTC)
+        self._cycle_wall0 = time.monotonic()
+        self._firings_seen = 0
         self._complete(img)
         return SAFE_OUTPUT
 
@@ -297,10 +472,15 @@ class LineCell(Scanned):
             try:
                 self.injector(pimg.t_s)  # --inject times are cycle times, re-armed every cycle
             except InjectError as exc:
-                self.log(f"{self._stamp()} injection dropped: {exc}")
+                log.warning("%s injection dropped: %s", self._stamp(), exc)
                 self.injector = None
         out = program.scan(pimg)
         self.last_monitor = program.last_monitor
+        if len(program.firings) != self._firings_seen:
+            for f in program.firings[self._firings_seen:]:
+                log.info("%s monitor %d fired (%s) at cycle time %.3f s", self._stamp(), int(f.event), f.name,
+                         f.t_s, extra={"event": "monitor", "monitor": int(f.event)})
+            self._firings_seen = len(program.firings)
         return out
 
     def _track(self, img: InputImage) -> None:
@@ -380,29 +560,64 @@ class LineCell(Scanned):
         return out
 
     def _count_cycle(self, program: Program) -> None:
-        """cycles_done += 1, the cycle's energy (motors + brakes, J) and the box position; written
-        atomically on the worker thread (fsync takes milliseconds), Completing waits for it."""
-        meter = self.meter
-        energy = meter.motors_total + meter.brakes_total if meter is not None else 0.0
-        t = self.totals
-        self.totals = LineTotals(t.cycles_done + 1, energy, t.total_energy_J + energy, *self._box)
-        plan = self.plan
-        extra = {"controller": plan.controller if plan else None,
-                 "target_x_m": plan.cfg.task.target_x if plan else None,
-                 "completed": program.completed,
-                 "monitors": [{"id": f.event, "t": round(f.t_s, 4)} for f in program.firings],
-                 "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        self._save = self.worker.submit(self.totals.save, self.state_path, extra)
+        """The cycle completed: its record line is made durable on the worker thread; Completing
+        waits for it, and only then does the line see the new count."""
+        self._finish_cycle(program, completed=True)
+        self.program = None  # finished: nothing to resume, nothing more to record
+
+    def _finish_cycle(self, program: Program, completed: bool) -> None:
+        """Hand the finished cycle to the worker (record line, then its run directory)."""
+        meter, trace, plan = self.meter, self.trace, self.plan
+        if meter is None or trace is None or plan is None:
+            return
+        rt = self.runtime
+        scans = rt.stats.scans - self._cycle_scans0 if rt is not None else 0
+        overruns = rt.stats.overruns - self._cycle_overruns0 if rt is not None else 0
+        wall = time.monotonic() - self._cycle_wall0
+        stats = ScanStats(scans=scans, overruns=overruns, wall_time_s=wall)
+        fault = FaultCode.NONE
+        if program.fault is not None:
+            fault = program.fault.code
+        elif not completed and self.packml.fault_code is not FaultCode.NONE:
+            fault = self.packml.fault_code
+        done = _FinishedCycle(
+            cfg=plan.cfg, controller=plan.controller, program=program, meter=meter, trace=trace,
+            injector=self.injector if self.injector is not None else Injector(self.target, []),
+            target=_TargetSnapshot(self.target), stats=stats,
+            started=self._cycle_t0 or datetime.datetime.now(datetime.UTC), ended=datetime.datetime.now(datetime.UTC),
+            completed=completed, fault=fault, box=self._box)
+        if completed:
+            self._last_cycle_wall_s = wall
+        self.meter = None
+        self.trace = None
+        if rt is not None:
+            rt.trace = NullTrace()
+        fut = self.worker.submit(_record_cycle, self.record, done)
+        if completed:
+            self._save = fut
+        else:
+            fut.add_done_callback(_log_record_failure)
+        self.worker.submit(_write_run_dir, self.record, done)
+
+    def _saved(self, save: Future[Totals], img: InputImage) -> None:
+        """The completed cycle's line is durable (publish the count) or could not be written (fault 15)."""
+        self._save = None
+        exc = save.exception()
+        if exc is not None:
+            self._fault(FaultCode.RECORD_FAILED, img, f"production record: {exc}")
+            return
+        self.totals = save.result()
         self.cycles_this_run += 1
+        t = self.totals
+        log.info("%s cycle %d recorded: %.2f J (supply %.2f J), cycles_done %d", self._stamp(), t.cycles,
+                 t.last_cycle_energy_J, t.last_cycle_supply_energy_J, t.cycles_done,
+                 extra={"event": "cycle", "cycle": t.cycles, "cycles_done": t.cycles_done})
 
     def _completing(self, img: InputImage) -> OutputImage:
-        """Complete only once the cycle's count is on disk."""
-        save = self._save
-        if save is None or save.done():
-            if save is not None and save.exception() is not None:  # the cycle did happen: say it loudly
-                self.log(f"{self._stamp()} WARNING: line state not saved: {save.exception()}")
-            self._save = None
-            self._complete(img, f"cycle {self.totals.cycles_done}, {self.totals.last_cycle_energy_J:.2f} J")
+        """Complete only once the cycle's line is on disk (`_saved` ran)."""
+        if self._save is None:
+            self.program = None
+            self._complete(img, f"cycles_done {self.totals.cycles_done}, {self.totals.last_cycle_energy_J:.2f} J")
         return SAFE_OUTPUT
 
     def _resetting(self) -> OutputImage:
@@ -439,7 +654,9 @@ class LineCell(Scanned):
         extra = f"  [{note}]" if note else ""
         code = self._fault_code()
         fault = f"  fault {int(code)} {code.name.lower()}" if code else ""
-        self.log(f"{self._stamp()} {tr.source.name.title()} -> {tr.target.name.title()} ({tr.cause}){fault}{extra}")
+        log.info("%s %s -> %s (%s)%s%s", self._stamp(), tr.source.name.title(), tr.target.name.title(), tr.cause,
+                 fault, extra, extra={"event": "transition", "from": tr.source.name, "to": tr.target.name,
+                                      "fault": int(code)})
 
     def _cell_time(self) -> float:
         return self.runtime.k * self.period_s if self.runtime is not None else 0.0
@@ -451,21 +668,34 @@ class LineCell(Scanned):
         code = self.packml.fault_code
         return code if code is not FaultCode.NONE else self._hold_fault
 
-    def _status(self) -> CellStatus:
+    def _publish(self) -> None:
+        """The status snapshot into the link (one seqlock write)."""
         t = self.totals
-        return CellStatus(
-            state=self.packml.state,
-            command_ack=self._ack,
-            # wall clock: the line watches it in real time whatever --pace is; it stops when the scan does
-            cell_heartbeat=int((time.monotonic() - self._hb_t0) / self._hb_period_s),
-            monitor=self.last_monitor,
-            fault=int(self._fault_code()),
-            cycles_done=t.cycles_done,
-            last_cycle_energy_J=t.last_cycle_energy_J,
-            box_x_m=self._box[0],
-            box_y_m=self._box[1],
-            command_nak=self._nak,
-        )
+        v = self._values
+        state = self.packml.state
+        v[ST.state] = int(state)
+        v[ST.command_ack] = self._ack
+        # wall clock: the line watches it in real time whatever --pace is; it stops when the scan does
+        v[ST.cell_heartbeat] = int((time.monotonic() - self._hb_t0) / self._hb_period_s) & 0xFFFF
+        v[ST.monitor] = self.last_monitor
+        v[ST.fault] = int(self._fault_code())
+        v[ST.cycles_done] = t.cycles_done
+        v[ST.last_cycle_energy_J] = t.last_cycle_energy_J
+        v[ST.last_cycle_supply_energy_J] = t.last_cycle_supply_energy_J
+        v[ST.energy_total_J] = t.energy_total_J
+        v[ST.supply_energy_total_J] = t.supply_energy_total_J
+        v[ST.box_x_m], v[ST.box_y_m] = self._box
+        v[ST.command_nak] = self._nak
+        v[ST.cycles_this_run] = self.cycles_this_run
+        running = state is State.EXECUTE and self._last_cycle_wall_s > 0
+        v[ST.cur_mach_speed] = 60.0 / self._last_cycle_wall_s if running else 0.0
+        rt = self.runtime
+        if rt is not None:
+            v[ST.scan_overruns] = rt.stats.overruns
+            v[ST.scans] = rt.stats.scans
+        v[ST.published_at] = time.monotonic()
+        v[ST.faults:] = self._fault_counts
+        self.link.publish(v)
 
     def idle_scan(self) -> None:
         """Serve the line with the last good image while the target is failing (no I/O)."""
@@ -473,3 +703,66 @@ class LineCell(Scanned):
             self.scan(self._last_img)
 
 
+
+
+# -- the worker thread's side -----------------------------------------------------------------------
+def _record_cycle(record: ProductionRecord, done: _FinishedCycle) -> Totals:
+    """Summary, then the record line appended and fsync'd. Runs on the worker thread."""
+    program = done.program
+    summary = build_summary(done.cfg, done.controller, done.target, program, done.meter,  # type: ignore[arg-type]  # a snapshot of the target
+                            done.stats, done.trace, done.injector)
+    if done.trace.truncated:
+        summary["trace_truncated_at_rows"] = len(done.trace.rows)
+    done.summary = summary
+    e = summary["energy_J"]
+    fault = None
+    if done.fault is not FaultCode.NONE:
+        fault = {"kind": done.fault.name.lower(), "code": int(done.fault)}
+    line = {
+        "started": _iso(done.started), "ended": _iso(done.ended), "controller": done.controller,
+        "completed": bool(done.completed and program.completed), "fault": fault,
+        "energy_J": e["total"], "energy_motors_J": e["motors_total"], "energy_brakes_J": e["brakes_total"],
+        "energy_supply_J": e["supply_total"], "task_time_s": summary["task_time_s"],
+        "box_x_m": round(done.box[0], 6), "box_y_m": round(done.box[1], 6),
+        "peak_tension_N": summary["peak_tension_N"],
+    }
+    totals = record.append(line)
+    done.cycle = totals.cycles
+    return totals
+
+
+def _write_run_dir(record: ProductionRecord, done: _FinishedCycle) -> None:
+    """The cycle's run directory (summary.json, trace.csv), then the oldest pruned. Worker thread;
+    best effort: the record line is what counts."""
+    if done.summary is None or not done.cycle:
+        return
+    out = record.run_dir(done.cycle)
+    tmp = out.with_name(out.name + ".tmp")  # complete or absent: renamed into place when written
+    try:
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        write_json_atomic(tmp / "summary.json", {"cycle": done.cycle, **done.summary})
+        writer = TraceWriter(tmp / "trace.csv", done.trace.truth_names, 1e9)
+        writer.rows = done.trace.rows
+        writer.close()
+        shutil.rmtree(out, ignore_errors=True)
+        os.replace(tmp, out)
+        record.prune()
+    except OSError as exc:
+        log.error("cycle %d: run directory %s not written: %s", done.cycle, out, exc)
+
+
+def _log_record_failure(fut: Future[Totals]) -> None:
+    exc = fut.exception()
+    if exc is not None:
+        log.error("production record: a cycle that did not complete was not recorded: %s", exc)
+
+
+def _save_line_state(state: LineState, path: Path) -> None:
+    try:
+        state.save(path)
+    except OSError as exc:
+        log.error("line state %s not saved: %s", path, exc)
+
+
+__all__ = ["LineCell", "NullTrace", "RecordError"]

@@ -1,32 +1,48 @@
-"""The cell's Modbus TCP server for the line PLC (DESIGN §4.4), beside the scan.
+"""The cell's Modbus TCP server for the line PLC (DESIGN §4.4).
 
-pymodbus 3.16 `ModbusTcpServer` with a `SimDevice` runs on its own daemon thread with its own
-asyncio loop. The scan never touches the network: once per cycle it calls `exchange(status)`,
-which swaps two immutable snapshots under one lock (input words in, holding words + at most one
-submitted command out) and returns in microseconds whatever the clients are doing.
+Runs on its own daemon thread with its own asyncio loop. Under `serve` it lives in the line-server
+process (plc/line/server_process.py) and reaches the scan through hooks (`Hooks`: the status words,
+a command submitted, the holding registers changed); used alone (tests, tools) the default hooks
+keep an in-process snapshot that `exchange(status)` swaps under one lock, as before.
 
-pymodbus itself answers exception 2 to a request reaching outside the device's register blocks,
-before any hook runs. Every request inside them goes through the SimDevice `action` hook before
-pymodbus touches its register lists: it validates writes against the map (returning an `ExcCodes`
-makes pymodbus answer with that exception and skip the write, so a refused request changes
-nothing) and copies the latest snapshot into the register list before a read is answered. The
-hook's own address checks are a guard that pymodbus's block check makes redundant today.
+Framing is our own; the PDUs are pymodbus's. pymodbus 3.16's `ModbusTcpServer` cannot do what the
+line interface needs through its public API, so this module reads the MBAP header itself and hands
+each request PDU to pymodbus's public `DecodePDU` / `ModbusPDU.datastore_update()` against our own
+datastore context (the documented `async_getValues` / `async_setValues` interface), then frames the
+response PDU itself. Why (checked against pymodbus 3.16.1):
+  - its transaction manager handles one frame per received segment: a second request pipelined in
+    the same segment is never answered (nor, if it is a write, applied);
+  - a non-zero protocol id or a zero length makes its socket framer return "need more data"
+    forever: the connection wedges silently instead of being closed;
+  - it answers function codes nothing here maps (7, 8, 11, 12, 17, 24, ...) from its own tables;
+  - its datastore hook does not see which connection asks, so per-client write access cannot be
+    checked, and it has neither a connection cap nor an idle timeout.
+Here: every complete frame in the buffer is answered, in order, one at a time per connection; a
+bad MBAP header (protocol id ≠ 0, length < 2 or > 254) closes that connection with one log line;
+any function code outside 1-6, 15, 16 is exception 1 (ILLEGAL FUNCTION), as is a write from a
+client outside `line.command_clients`; a connection from outside `line.allowed_clients`, or beyond
+`line.max_connections`, is closed at once and counted (logged once per `refused_log_interval_s`);
+a connection silent for `line.idle_timeout_s` is closed.
+
+Register map semantics (unchanged): reads outside the map and every coil / discrete-input access are
+exception 2; a write is validated against the map first (`registers.apply_holding_write`): exception
+2 or 3 and nothing changes; a write that changes command_seq submits the command (exception 6,
+DEVICE BUSY, when the command queue is full: the scan is not taking commands).
 """
 
 from __future__ import annotations
 
 import asyncio
+import ipaddress
+import logging
 import threading
 import time
-import weakref
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 from pymodbus.constants import ExcCodes
-from pymodbus.server import ModbusTcpServer
-from pymodbus.simulator import DataType, SimData, SimDevice
-from pymodbus.transport import ModbusProtocol
+from pymodbus.pdu import DecodePDU, ExceptionResponse, ModbusPDU
 
 from plc.config.schema import CellConfig
 from plc.line.packml import Command, State
@@ -34,10 +50,8 @@ from plc.line.registers import (
     HR_COMMAND,
     HR_COMMAND_SEQ,
     HR_CONTROLLER,
-    HR_COUNT,
     HR_LINE_HEARTBEAT,
     HR_TARGET_X,
-    IR_COUNT,
     M_PER_01MM,
     CellStatus,
     LineCommands,
@@ -52,57 +66,143 @@ from plc.line.registers import (
     word_to_int16,
 )
 
-# Function codes by register table (Modbus application protocol v1.1b3).
-_FC_BITS = frozenset({1, 2, 5, 15})  # coils / discrete inputs: not in the map
-_FC_INPUT = 4
-# Commands submitted but not yet taken by the scan. One is taken per exchange(); a full queue
-# means the scan is not running, so the line gets "device busy" instead of a silently lost command.
+log = logging.getLogger(__name__)
+
+FC_READ_COILS, FC_READ_DISCRETE, FC_READ_HOLDING, FC_READ_INPUT = 1, 2, 3, 4
+FC_WRITE_COIL, FC_WRITE_REGISTER, FC_WRITE_COILS, FC_WRITE_REGISTERS = 5, 6, 15, 16
+MAPPED_FUNCTIONS = frozenset({1, 2, 3, 4, 5, 6, 15, 16})
+WRITE_FUNCTIONS = frozenset({FC_WRITE_COIL, FC_WRITE_REGISTER, FC_WRITE_COILS, FC_WRITE_REGISTERS})
+_FC_BITS = frozenset({FC_READ_COILS, FC_READ_DISCRETE, FC_WRITE_COIL, FC_WRITE_COILS})
+MBAP_LEN = 7
+MAX_MBAP_LENGTH = 254  # unit id + the largest PDU (253 bytes)
+# Commands submitted but not yet taken by the scan (in-process hooks). One is taken per exchange();
+# a full queue means the scan is not running, so the line gets "device busy", not a lost command.
 PENDING_MAX = 16
+PIPELINE_MAX = 64  # frames queued on one connection before its reading pauses (back-pressure)
 _START_TIMEOUT_S = 5.0
 _STOP_TIMEOUT_S = 5.0
-_SETTLE_ITERATIONS = 5  # loop iterations for asyncio's accept and close callbacks to run
 
 
 @dataclass(frozen=True, slots=True)
 class ServerStats:
     reads: int
     writes: int
-    exceptions: int  # refused by the hook; pymodbus's own out-of-block refusals are not counted
+    exceptions: int  # answered with an exception by the register map or the access rules
     commands_submitted: int
     clients: int
+    refused: int  # connections closed at once: not allowed, or over the cap
+    bad_frames: int  # connections closed for a bad MBAP header
 
 
 class LineServerError(RuntimeError):
     pass
 
 
+Network = ipaddress.IPv4Network | ipaddress.IPv6Network
+
+
+def parse_networks(entries: tuple[str, ...] | list[str] | None) -> tuple[Network, ...] | None:
+    """line.allowed_clients / command_clients → networks; None: everyone."""
+    if entries is None:
+        return None
+    return tuple(ipaddress.ip_network(e.strip(), strict=False) for e in entries)
+
+
+def client_allowed(networks: tuple[Network, ...] | None, host: str) -> bool:
+    if networks is None:
+        return True
+    try:
+        addr = ipaddress.ip_address(host.split("%", 1)[0])
+    except ValueError:
+        return False
+    if isinstance(addr, ipaddress.IPv6Address) and addr.ipv4_mapped is not None:
+        addr = addr.ipv4_mapped
+    return any(addr in net for net in networks)
+
+
+@dataclass(frozen=True, slots=True)
+class Access:
+    """Who may connect, who may write, how many at once, how long a silent one stays."""
+
+    allowed: tuple[Network, ...] | None = None
+    command: tuple[Network, ...] | None = None
+    max_connections: int = 32
+    idle_timeout_s: float = 60.0
+    refused_log_interval_s: float = 10.0
+
+    @classmethod
+    def from_config(cls, cfg: CellConfig) -> Access:
+        line = cfg.line
+        return cls(parse_networks(line.allowed_clients), parse_networks(line.command_clients),
+                   line.max_connections, line.idle_timeout_s, line.refused_log_interval_s)
+
+
+class Hooks:
+    """How the server reaches the cell. The default keeps everything in process (`exchange()`)."""
+
+    def status_words(self) -> tuple[int, ...]:
+        raise NotImplementedError
+
+    def submit(self, command: Command, seq: int, client: str) -> bool:
+        """A command for the scan; False when it cannot take one now (→ DEVICE BUSY)."""
+        raise NotImplementedError
+
+    def holding_changed(self, words: tuple[int, ...], heartbeat_changed: bool) -> None:
+        raise NotImplementedError
+
+
+class _LocalHooks(Hooks):
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.ir: tuple[int, ...] = encode_status(CellStatus(State.STOPPED))
+        self.pending: deque[tuple[Command, int]] = deque()
+        self.hb_changed_at = time.monotonic()
+
+    def status_words(self) -> tuple[int, ...]:
+        return self.ir  # one reference read
+
+    def submit(self, command: Command, seq: int, client: str) -> bool:
+        with self.lock:
+            if len(self.pending) >= PENDING_MAX:
+                return False
+            self.pending.append((command, seq))
+            return True
+
+    def holding_changed(self, words: tuple[int, ...], heartbeat_changed: bool) -> None:
+        if heartbeat_changed:
+            self.hb_changed_at = time.monotonic()
+
+
 class LineServer:
-    """Modbus TCP server of the line interface. `start()`, then `exchange()` once per scan,
-    `stop()` at the end. `host`/`port` override cfg.line (port 0 picks a free port; `address`
+    """Modbus TCP server of the line interface. `start()`, then (in process) `exchange()` once per
+    scan, `stop()` at the end. `host`/`port` override cfg.line (port 0 picks a free port; `address`
     then tells which)."""
 
-    def __init__(self, cfg: CellConfig, *, host: str | None = None, port: int | None = None) -> None:
+    def __init__(self, cfg: CellConfig, *, host: str | None = None, port: int | None = None,
+                 hooks: Hooks | None = None, access: Access | None = None) -> None:
         self._host = cfg.line.host if host is None else host
         self._port_req = cfg.line.port if port is None else port
         self._device_id = cfg.line.device_id
         self._hb_timeout_s = cfg.line.heartbeat_timeout_s
         self._limits = TargetLimits.from_workspace(cfg.geometry.workspace_x_m)
+        self.access = access if access is not None else Access.from_config(cfg)
         target = m_to_01mm(cfg.task.target_x)
         if not self._limits.contains(target):
             raise LineServerError(f"task.target_x {cfg.task.target_x} m is outside the workspace")
+        self._local = hooks is None
+        self.hooks: Hooks = _LocalHooks() if hooks is None else hooks
 
-        self._lock = threading.Lock()
-        # Shared state, guarded by _lock. Snapshots are tuples so a swap is one reference store.
+        self._lock = threading.Lock()  # guards _hr and the counters
         self._hr: tuple[int, ...] = (0, 0, 0, 0, int16_to_word(target))
-        self._ir: tuple[int, ...] = encode_status(CellStatus(State.STOPPED))
-        self._pending: deque[tuple[Command, int]] = deque()
-        self._hb_changed_at = time.monotonic()
         self._reads = self._writes = self._exceptions = self._submitted = 0
+        self._refused = self._bad_frames = 0
+        self._refused_since_log = 0
+        self._refused_logged_at = 0.0
+        self._connections: set[_Connection] = set()
 
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop_event: asyncio.Event | None = None
-        self._server: ModbusTcpServer | None = None
         self._ready = threading.Event()
         self._start_error: BaseException | None = None
         self._address: tuple[str, int] | None = None
@@ -115,8 +215,7 @@ class LineServer:
         self._start_error = None
         self._address = None
         # The line PLC gets a full heartbeat_timeout_s from now before the cell calls it stale.
-        with self._lock:
-            self._hb_changed_at = time.monotonic()
+        self.hooks.holding_changed(self._hr, True)
         self._thread = threading.Thread(target=self._run, name="line-modbus", daemon=True)
         self._thread.start()
         if not self._ready.wait(_START_TIMEOUT_S):
@@ -159,22 +258,23 @@ class LineServer:
         return self._thread is not None and self._thread.is_alive()
 
     def stats(self) -> ServerStats:
-        server = self._server
-        clients = len(server.active_connections) if server is not None else 0
         with self._lock:
-            return ServerStats(self._reads, self._writes, self._exceptions, self._submitted, clients)
+            return ServerStats(self._reads, self._writes, self._exceptions, self._submitted,
+                               len(self._connections), self._refused, self._bad_frames)
 
-    # -- the scan's side ------------------------------------------------------------------------
+    # -- the scan's side (in process) -----------------------------------------------------------
     def exchange(self, status: CellStatus) -> LineCommands:
         """Publish `status`, take the line's commands. Never waits on network I/O."""
+        hooks = self.hooks
+        if not isinstance(hooks, _LocalHooks):
+            raise LineServerError("exchange() is the in-process interface; this server has hooks")
         words = encode_status(status)  # outside the lock: the lock only covers reference swaps
         now = time.monotonic()
-        with self._lock:
-            self._ir = words
-            hr = self._hr
-            submitted = self._pending.popleft() if self._pending else None
-            hb_changed_at = self._hb_changed_at
-        age_s = now - hb_changed_at
+        with hooks.lock:
+            hooks.ir = words
+            submitted = hooks.pending.popleft() if hooks.pending else None
+        hr = self._hr
+        age_s = now - hooks.hb_changed_at
         if submitted is None:
             command, seq = None, hr[HR_COMMAND_SEQ]
         else:
@@ -197,6 +297,7 @@ class LineServer:
     def _run(self) -> None:
         loop = asyncio.new_event_loop()
         self._loop = loop
+        loop.set_exception_handler(_quiet_exception_handler)
         try:
             loop.run_until_complete(self._serve())
         except BaseException as exc:  # reported to start(); the thread must not die silently
@@ -212,131 +313,280 @@ class LineServer:
 
     async def _serve(self) -> None:
         self._stop_event = asyncio.Event()
-        with self._lock:
-            hr = self._hr
-        device = SimDevice(
-            id=self._device_id,
-            simdata=_tables(hr),
-            action=self._action,
-        )
-        devices = [device]
-        if self._device_id != 0:
-            # pymodbus's SimCore falls back to id 0 for an unknown unit id and, without one,
-            # answers "device failure" with an error traceback. A catch-all device answering
-            # 0x0B ("gateway target failed to respond", as Modbus TCP gateways do) is clearer.
-            devices.append(SimDevice(id=0, simdata=_tables(hr), action=_wrong_unit))
-        server = _TrackingTcpServer(devices, address=(self._host, self._port_req))
-        await server.serve_forever(background=True)  # raises RuntimeError if it cannot listen
-        self._server = server
-        sockname = server.transport.sockets[0].getsockname()  # type: ignore[attr-defined]  # an asyncio Server
+        loop = asyncio.get_running_loop()
+        server = await loop.create_server(lambda: _Connection(self), self._host, self._port_req,
+                                          reuse_address=True)
+        sockname = server.sockets[0].getsockname()
         self._address = (sockname[0], sockname[1])
         self._ready.set()
         try:
             await self._stop_event.wait()
         finally:
-            # Let connections accepted a moment ago reach connection_made first: pymodbus closes
-            # only connections that already have a transport (and asyncio drops a connection
-            # accepted after the listener closed without closing its socket).
-            await _settle()
-            await server.shutdown()  # closes the listener and every client connection
-            await _settle()
-            for handler in list(server.handlers):  # a connection_made that still came late
-                if handler.transport is not None and not handler.transport.is_closing():
-                    handler.transport.close()
-            await _settle()  # the transports' close callbacks release the sockets
+            server.close()
+            for conn in list(self._connections):
+                conn.close("server stopping", level=logging.DEBUG)
+            await server.wait_closed()
+            for _ in range(5):  # the transports' close callbacks release the sockets
+                await asyncio.sleep(0)
 
-    async def _action(
-        self,
-        function_code: int,
-        start_address: int,
-        address: int,
-        count: int,
-        registers: list[int],
-        set_values: list[int] | list[bool] | None,
-    ) -> ExcCodes | None:
-        """Called by pymodbus (server thread) for every register access, before it reads or
-        writes `registers`. Returning an ExcCodes answers with that exception, changing nothing."""
+    # -- connections ----------------------------------------------------------------------------
+    def _admit(self, conn: _Connection) -> bool:
+        host = conn.peer_host
+        why = None
+        if not client_allowed(self.access.allowed, host):
+            why = "not in line.allowed_clients"
+        elif len(self._connections) >= self.access.max_connections:
+            why = f"line.max_connections ({self.access.max_connections}) reached"
+        if why is None:
+            with self._lock:
+                self._connections.add(conn)
+            log.info("Modbus connection from %s", conn.client)
+            return True
+        now = time.monotonic()
+        with self._lock:
+            self._refused += 1
+            self._refused_since_log += 1
+            due = now - self._refused_logged_at >= self.access.refused_log_interval_s
+            if due:
+                n, self._refused_since_log, self._refused_logged_at = self._refused_since_log, 0, now
+        if due:
+            log.warning("Modbus refused %d connection(s) in the last %.0f s (latest %s: %s; %d refused in all)",
+                        n, self.access.refused_log_interval_s, conn.client, why, self._refused)
+        return False
+
+    def _closed(self, conn: _Connection) -> None:
+        with self._lock:
+            self._connections.discard(conn)
+
+    def _bad_frame(self) -> None:
+        with self._lock:
+            self._bad_frames += 1
+
+    def may_write(self, conn: _Connection) -> bool:
+        return client_allowed(self.access.command, conn.peer_host)
+
+    # -- the register map (the datastore context pymodbus's PDUs call) --------------------------
+    def get_values(self, function_code: int, address: int, count: int) -> list[int] | ExcCodes:
         if function_code in _FC_BITS:
             return self._refuse(ExcCodes.ILLEGAL_ADDRESS)
         try:
-            if function_code == _FC_INPUT:
+            if function_code == FC_READ_INPUT:
                 check_input_read(address, count)
-                with self._lock:
-                    words = self._ir
-                    self._reads += 1
-                registers[start_address : start_address + IR_COUNT] = words
-                return None
-            if set_values is None:
+                words = self.hooks.status_words()
+            else:  # 3, and the read-back of 6
                 check_holding_read(address, count)
-                with self._lock:
-                    words = self._hr
-                    self._reads += 1
-                registers[start_address : start_address + HR_COUNT] = words
-                return None
-            with self._lock:
-                current = self._hr
-                new = apply_holding_write(current, address, [int(v) for v in set_values], self._limits)
-                if new[HR_COMMAND_SEQ] != current[HR_COMMAND_SEQ]:
-                    if len(self._pending) >= PENDING_MAX:
-                        self._exceptions += 1
-                        return ExcCodes.DEVICE_BUSY
-                    self._pending.append((Command(new[HR_COMMAND]), new[HR_COMMAND_SEQ]))
-                    self._submitted += 1
-                if new[HR_LINE_HEARTBEAT] != current[HR_LINE_HEARTBEAT]:
-                    self._hb_changed_at = time.monotonic()
-                self._hr = new
-                self._writes += 1
-            # pymodbus writes set_values itself after we return; refreshing the whole block keeps
-            # it identical to the snapshot even if it had drifted.
-            registers[start_address : start_address + HR_COUNT] = new
-            return None
+                words = self._hr
         except RegisterError as exc:
             return self._refuse(ExcCodes(int(exc.code)))
+        with self._lock:
+            if function_code in (FC_READ_INPUT, FC_READ_HOLDING):
+                self._reads += 1
+        return list(words[address:address + count])
+
+    def set_values(self, function_code: int, address: int, values: list[int] | list[bool],
+                   client: str) -> ExcCodes | None:
+        if function_code in _FC_BITS:
+            return self._refuse(ExcCodes.ILLEGAL_ADDRESS)
+        with self._lock:
+            current = self._hr
+            try:
+                new = apply_holding_write(current, address, [int(v) for v in values], self._limits)
+            except RegisterError as exc:
+                self._exceptions += 1
+                return ExcCodes(int(exc.code))
+            if new[HR_COMMAND_SEQ] != current[HR_COMMAND_SEQ]:
+                # the selection the command starts with is published before the command itself
+                self.hooks.holding_changed(new, new[HR_LINE_HEARTBEAT] != current[HR_LINE_HEARTBEAT])
+                if not self.hooks.submit(Command(new[HR_COMMAND]), new[HR_COMMAND_SEQ], client):
+                    self._exceptions += 1
+                    return ExcCodes.DEVICE_BUSY
+                self._submitted += 1
+            else:
+                self.hooks.holding_changed(new, new[HR_LINE_HEARTBEAT] != current[HR_LINE_HEARTBEAT])
+            self._hr = new
+            self._writes += 1
+        return None
 
     def _refuse(self, code: ExcCodes) -> ExcCodes:
         with self._lock:
             self._exceptions += 1
         return code
 
-
-class _TrackingTcpServer(ModbusTcpServer):
-    """ModbusTcpServer that remembers its connection handlers, so stop() can close every one."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.handlers: weakref.WeakSet[ModbusProtocol] = weakref.WeakSet()
-
-    def handle_new_connection(self) -> ModbusProtocol:
-        handler = super().handle_new_connection()
-        self.handlers.add(handler)
-        return handler
+    def count_exception(self) -> None:
+        with self._lock:
+            self._exceptions += 1
 
 
-async def _settle() -> None:
-    for _ in range(_SETTLE_ITERATIONS):
-        await asyncio.sleep(0)
+class _Context:
+    """The datastore interface pymodbus's request PDUs call (`datastore_update`), for one connection."""
+
+    def __init__(self, server: LineServer, client: str) -> None:
+        self._server = server
+        self._client = client
+
+    async def async_getValues(self, device_id: int, func_code: int, address: int,  # noqa: N802 (pymodbus's name)
+                              count: int = 1) -> list[int] | ExcCodes:
+        return self._server.get_values(func_code, address, count)
+
+    async def async_setValues(self, device_id: int, func_code: int, address: int,  # noqa: N802
+                              values: list[int] | list[bool]) -> ExcCodes | None:
+        return self._server.set_values(func_code, address, values, self._client)
 
 
-def _tables(hr: tuple[int, ...]) -> tuple[list[SimData], list[SimData], list[SimData], list[SimData]]:
-    """(coils, discrete inputs, holding, input) blocks of the map, input registers read-only."""
-    return (
-        # pymodbus needs a non-empty block per table; the action refuses every bit access.
-        [SimData(address=0, values=[False] * 16, datatype=DataType.BITS)],
-        [SimData(address=0, values=[False] * 16, datatype=DataType.BITS)],
-        [SimData(address=0, values=list(hr), datatype=DataType.REGISTERS)],
-        [SimData(address=0, values=[0] * IR_COUNT, datatype=DataType.REGISTERS, readonly=True)],
-    )
+class _Connection(asyncio.Protocol):
+    """One client connection: MBAP framing, requests answered one at a time in arrival order."""
+
+    def __init__(self, server: LineServer) -> None:
+        self.server = server
+        self.transport: asyncio.Transport | None = None
+        self.peer_host = ""
+        self.client = "modbus:?"
+        self._buf = bytearray()
+        self._frames: deque[tuple[int, int, bytes]] = deque()
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self._paused = False
+        self._last_rx = time.monotonic()
+        self._idle: asyncio.TimerHandle | None = None
+        self._decoder = DecodePDU(True)
+        self._context: _Context | None = None
+        self._closing = False
+        self._denied_logged = False
+
+    # asyncio callbacks
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self.transport = transport
+        peer = transport.get_extra_info("peername")
+        if isinstance(peer, tuple) and len(peer) >= 2:
+            self.peer_host = str(peer[0])
+            self.client = f"modbus:{_netloc(self.peer_host, int(peer[1]))}"
+        if not self.server._admit(self):
+            self._closing = True
+            transport.abort()
+            return
+        self._context = _Context(self.server, self.client)
+        self._task = asyncio.get_running_loop().create_task(self._answer())
+        self._arm_idle()
+
+    def data_received(self, data: bytes) -> None:
+        if self._closing:
+            return
+        self._last_rx = time.monotonic()
+        buf = self._buf
+        buf += data
+        while len(buf) >= MBAP_LEN:
+            tid = int.from_bytes(buf[0:2], "big")
+            pid = int.from_bytes(buf[2:4], "big")
+            length = int.from_bytes(buf[4:6], "big")
+            if pid != 0 or not 2 <= length <= MAX_MBAP_LENGTH:
+                self.server._bad_frame()
+                self.close(f"bad MBAP header (protocol id {pid}, length {length})", level=logging.WARNING)
+                return
+            end = 6 + length
+            if len(buf) < end:
+                break
+            self._frames.append((tid, buf[6], bytes(buf[7:end])))
+            del buf[:end]
+        self._wake.set()
+        if len(self._frames) >= PIPELINE_MAX and not self._paused and self.transport is not None:
+            self._paused = True
+            self.transport.pause_reading()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._context is not None:
+            log.info("Modbus connection from %s closed%s", self.client, f" ({exc})" if exc else "")
+        self._closing = True
+        self.server._closed(self)
+        if self._idle is not None:
+            self._idle.cancel()
+        if self._task is not None:
+            self._task.cancel()
+
+    # ours
+    def close(self, why: str, level: int = logging.INFO) -> None:
+        if self._closing:
+            return
+        self._closing = True
+        log.log(level, "Modbus closing connection from %s: %s", self.client, why)
+        if self.transport is not None:
+            self.transport.close()
+
+    def _arm_idle(self) -> None:
+        timeout = self.server.access.idle_timeout_s
+        delay = self._last_rx + timeout - time.monotonic()
+        self._idle = asyncio.get_running_loop().call_later(max(delay, 0.01), self._check_idle)
+
+    def _check_idle(self) -> None:
+        if self._closing:
+            return
+        if time.monotonic() - self._last_rx >= self.server.access.idle_timeout_s:
+            self.close(f"idle for {self.server.access.idle_timeout_s:g} s (line.idle_timeout_s)")
+            return
+        self._arm_idle()
+
+    async def _answer(self) -> None:
+        while not self._closing:
+            if not self._frames:
+                self._wake.clear()
+                await self._wake.wait()
+                continue
+            tid, unit, pdu = self._frames.popleft()
+            if self._paused and len(self._frames) < PIPELINE_MAX // 4 and self.transport is not None:
+                self._paused = False
+                self.transport.resume_reading()
+            response = await self._respond(unit, pdu)
+            if self.transport is not None and not self._closing:
+                self.transport.write(tid.to_bytes(2, "big") + b"\x00\x00"
+                                     + (len(response) + 1).to_bytes(2, "big") + bytes([unit]) + response)
+
+    async def _respond(self, unit: int, pdu: bytes) -> bytes:
+        """One request PDU → the response PDU (function code + data)."""
+        fc = pdu[0]
+        server = self.server
+        if unit != server._device_id:
+            # "gateway target failed to respond", as Modbus TCP gateways answer for an absent unit
+            server.count_exception()
+            return _exception(fc, ExcCodes.GATEWAY_NO_RESPONSE)
+        if fc not in MAPPED_FUNCTIONS:
+            server.count_exception()
+            return _exception(fc, ExcCodes.ILLEGAL_FUNCTION)
+        if fc in WRITE_FUNCTIONS and not server.may_write(self):
+            server.count_exception()
+            if not self._denied_logged:  # once per connection
+                self._denied_logged = True
+                log.warning("Modbus write from %s refused: not in line.command_clients (read only)", self.client)
+            return _exception(fc, ExcCodes.ILLEGAL_FUNCTION)
+        request = self._decoder.decode(pdu)
+        if request is None or isinstance(request, ExceptionResponse):
+            server.count_exception()
+            return _exception(fc, ExcCodes.ILLEGAL_VALUE)  # a malformed request of a mapped function
+        assert self._context is not None
+        try:
+            response: ModbusPDU = await request.datastore_update(self._context, unit)  # type: ignore[arg-type]  # duck-typed context
+        except Exception:  # a bug must cost this request, never the connection or the server
+            log.exception("Modbus request from %s (function %d) failed", self.client, fc)
+            server.count_exception()
+            return _exception(fc, ExcCodes.DEVICE_FAILURE)
+        return bytes([response.function_code]) + response.encode()
 
 
-async def _wrong_unit(
-    function_code: int,
-    start_address: int,
-    address: int,
-    count: int,
-    registers: list[int],
-    set_values: list[int] | list[bool] | None,
-) -> ExcCodes:
-    return ExcCodes.GATEWAY_NO_RESPONSE
+def _exception(fc: int, code: ExcCodes) -> bytes:
+    return bytes([(fc | 0x80) & 0xFF, int(code)])
+
+
+def _netloc(host: str, port: int) -> str:
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def _quiet_exception_handler(loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+    """asyncio's accept loop reports EMFILE (out of file descriptors) on every retry: once a minute."""
+    now = time.monotonic()
+    last = getattr(loop, "_cablecell_last_report", 0.0)
+    if now - last >= 60.0:
+        loop._cablecell_last_report = now  # type: ignore[attr-defined]  # our own attribute on the loop
+        log.error("Modbus server: %s", context.get("message", "error"),
+                  exc_info=context.get("exception"))
 
 
 def _cancel_all(loop: asyncio.AbstractEventLoop) -> None:
@@ -347,3 +597,4 @@ def _cancel_all(loop: asyncio.AbstractEventLoop) -> None:
         loop.run_until_complete(asyncio.gather(*tasks, return_exceptions=True))
 
 
+__all__ = ["Access", "Hooks", "LineServer", "LineServerError", "ServerStats", "client_allowed", "parse_networks"]

@@ -71,6 +71,7 @@ from urllib.parse import urlparse
 from asyncua import Server, ua
 from asyncua.common.manage_nodes import create_encoding
 from asyncua.common.structures104 import new_struct_field
+from asyncua.common.utils import ServiceError
 from asyncua.crypto import cert_gen
 from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.internal_server import InternalServer
@@ -123,6 +124,9 @@ class OpcUaConfig:
     submit_timeout_s: float = 5.0
     server_name: str = "cablecell"
     application_uri: str | None = None  # default urn:<hostname>:cablecell
+    # by the client's address (line.allowed_clients / line.command_clients): None lets everyone
+    allowed_client: Callable[[str], bool] | None = None  # may open a session
+    command_client: Callable[[str], bool] | None = None  # may call the command methods
 
     def __post_init__(self) -> None:
         url = urlparse(self.endpoint)
@@ -250,6 +254,8 @@ class _CellSession(InternalSession):
     async def create_session(self, params: ua.CreateSessionParameters,
                              sockname: tuple[str, int] | None = None) -> ua.CreateSessionResult:
         self.client_name = params.SessionName or ""
+        if isinstance(self.iserver, _CellInternalServer) and not self.iserver.admits(self):
+            raise ServiceError(ua.StatusCodes.BadUserAccessDenied)
         return await super().create_session(params, sockname)
 
     def activate_session(self, params: ua.ActivateSessionParameters,
@@ -275,9 +281,20 @@ class _CellSession(InternalSession):
 
 
 class _CellInternalServer(InternalServer):
-    def __init__(self, user_manager: UserManager, on_session: Callable[[_CellSession, bool], None]) -> None:
+    def __init__(self, user_manager: UserManager, on_session: Callable[[_CellSession, bool], None],
+                 allowed_client: Callable[[str], bool] | None = None) -> None:
         super().__init__(user_manager=user_manager)
         self._on_session = on_session
+        self._allowed = allowed_client
+        self.refused_sessions = 0
+
+    def admits(self, session: _CellSession) -> bool:
+        host = _peer_host(session)
+        if self._allowed is None or self._allowed(host):
+            return True
+        self.refused_sessions += 1
+        log.warning("OPC UA session from %s refused: not in line.allowed_clients", host)
+        return False
 
     def create_session(self, name: str, user: User = User(role=UserRole.Anonymous),  # noqa: B008 (asyncua's own signature)
                        external: bool = False) -> InternalSession:
@@ -546,7 +563,8 @@ class OpcUaServer:
         self._stop_event = asyncio.Event()
         self._poll_now = asyncio.Event()
         cfg = self.config
-        iserver = _CellInternalServer(_UserManager(cfg.users, cfg.allow_anonymous), self._on_session)
+        iserver = _CellInternalServer(_UserManager(cfg.users, cfg.allow_anonymous), self._on_session,
+                                      cfg.allowed_client)
         timeout_ms = cfg.session_timeout_s * 1000.0
         iserver.max_session_timeout_ms = timeout_ms
         iserver.min_session_timeout_ms = min(iserver.min_session_timeout_ms, timeout_ms)
@@ -744,7 +762,9 @@ class OpcUaServer:
             return ua.StatusCode(ua.StatusCodes.BadTooManyArguments)
         info = _session_info(session)
         allowed = self.config.command_users
-        if allowed is not None and info.user not in allowed:
+        by_address = self.config.command_client
+        if (allowed is not None and info.user not in allowed) or (
+                by_address is not None and not by_address(_peer_host(session))):
             with self._lock:
                 self._denied += 1
             log.warning("OPC UA %s denied for %s: not allowed to command", command.name.title(), info.client)
@@ -787,6 +807,13 @@ def _session_info(session: _CellSession) -> SessionInfo:
         peer = _netloc(str(peer[0]), int(peer[1]))
     return SessionInfo(session_id=session.session_id.to_string(), name=session.client_name,
                        user=user, peer=str(peer))
+
+
+def _peer_host(session: InternalSession) -> str:
+    peer: Any = session.name
+    if isinstance(peer, tuple) and peer:
+        return str(peer[0])
+    return str(peer).rsplit(":", 1)[0].strip("[]")
 
 
 def _netloc(host: str, port: int) -> str:

@@ -1,50 +1,96 @@
-"""What the line cell keeps across restarts of serve: its counters and totals."""
+"""What `serve` keeps across restarts besides the production record: `STATE_DIR/line_state.json`.
+
+The counts and energies come from the record (plc/line/record.py). This file keeps only what the
+record cannot: the cumulative fault counts by code (a fault in Idle or Held finishes no cycle, yet
+`cablecell_faults_total` must not restart from 0). Written atomically; read strictly: a file that
+is not a JSON object of the expected shape (NaN, Infinity, 1e400, a bool or a string for a count, a
+negative count) is refused with one line naming it — never silently reset, never a traceback.
+A line_state.json from before the record (cycles_done, total_energy_J, ...) is accepted once its
+values check out; its counters are superseded by the record.
+"""
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from plc.record.files import write_json_atomic
+
+VERSION = 1
+_LEGACY_INTS = ("cycles_done",)
+_LEGACY_FLOATS = ("last_cycle_energy_J", "total_energy_J", "last_box_x_m", "last_box_y_m")
+_LEGACY_OTHER = ("controller", "target_x_m", "completed", "monitors", "saved_at")
 
 
 class ServeError(RuntimeError):
     """serve cannot start (bad state file, address in use); the message is one line for the user."""
 
 
-# -- persisted line totals ----------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class LineTotals:
-    """What survives a restart of serve (written atomically after each completed cycle)."""
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number")
 
-    cycles_done: int = 0
-    last_cycle_energy_J: float = 0.0
-    total_energy_J: float = 0.0  # sum of the completed cycles' energies
-    last_box_x_m: float = 0.0
-    last_box_y_m: float = 0.0
+
+def _count(value: Any, key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{key} must be a whole number ≥ 0, not {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class LineState:
+    """line_state.json."""
+
+    fault_counts: dict[int, int] = field(default_factory=dict)  # fault code → count, all serve runs
+    legacy: bool = False  # read from a file written before the production record
 
     @classmethod
-    def load(cls, path: Path) -> LineTotals:
-        """Missing file → zeros (a new cell). An unreadable file is refused rather than silently
-        reset: the counter is the line's production record."""
+    def load(cls, path: Path) -> LineState:
         if not path.exists():
             return cls()
         try:
-            data = json.loads(path.read_text())
-            return cls(
-                cycles_done=int(data["cycles_done"]),
-                last_cycle_energy_J=float(data["last_cycle_energy_J"]),
-                total_energy_J=float(data["total_energy_J"]),
-                last_box_x_m=float(data.get("last_box_x_m", 0.0)),
-                last_box_y_m=float(data.get("last_box_y_m", 0.0)),
-            )
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise ServeError(f"cannot read the line state {path}: {exc} (move it away to start from zero)") from exc
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ServeError(f"cannot read the line state {path}: {exc} (move it away to start from zero)") from None
+        try:
+            data = json.loads(text, parse_constant=_reject_constant)
+            return cls._checked(data)
+        except (ValueError, RecursionError) as exc:
+            raise ServeError(f"corrupt line state {path}: {exc} (fix or move it away)") from None
 
-    def save(self, path: Path, extra: dict[str, Any]) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(path, {**asdict(self), **extra})
+    @classmethod
+    def _checked(cls, data: Any) -> LineState:
+        if not isinstance(data, dict):
+            raise ValueError("not a JSON object")
+        if "version" not in data:  # the format before the production record
+            for key in _LEGACY_INTS:
+                if key in data:
+                    _count(data[key], key)
+            for key in _LEGACY_FLOATS:
+                v = data.get(key, 0.0)
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise ValueError(f"{key} must be a finite number, not {v!r}")
+            unknown = set(data) - set(_LEGACY_INTS) - set(_LEGACY_FLOATS) - set(_LEGACY_OTHER)
+            if unknown:
+                raise ValueError(f"unknown key {sorted(unknown)[0]!r}")
+            return cls(legacy=True)
+        if data.get("version") != VERSION or isinstance(data.get("version"), bool):
+            raise ValueError(f"version {data.get('version')!r}, expected {VERSION}")
+        unknown = set(data) - {"version", "fault_counts"}
+        if unknown:
+            raise ValueError(f"unknown key {sorted(unknown)[0]!r}")
+        raw = data.get("fault_counts", {})
+        if not isinstance(raw, dict):
+            raise ValueError("fault_counts must be an object")
+        counts: dict[int, int] = {}
+        for key, value in raw.items():
+            if not key.isdigit():
+                raise ValueError(f"fault_counts: {key!r} is not a fault code")
+            counts[int(key)] = _count(value, f"fault_counts.{key}")
+        return cls(counts)
 
-
+    def save(self, path: Path) -> None:
+        write_json_atomic(path, {"version": VERSION,
+                                 "fault_counts": {str(k): v for k, v in sorted(self.fault_counts.items())}})

@@ -17,8 +17,10 @@ Input registers (cell writes, read-only):
     7-8 last_cycle_energy   UINT32, high word first, 0.01 J
     9 box_x_01mm            int16, 0.1 mm
     10 box_y_01mm           int16, 0.1 mm
-    11 command_nak          EXTRA (not in DESIGN §4.4): last *refused* command_seq, so the line can
-                            tell "refused" from "not yet seen" without waiting for a timeout
+    11 command_nak          last *refused* command_seq, so the line can tell "refused" from "not
+                            yet seen" without waiting for a timeout
+    12-13 last_cycle_supply_energy  UINT32, high word first, 0.01 J: the supply measure (the drives'
+                            DC input + coils, summary energy_J.supply_total) beside 7-8's headline
 
 Write rules: a write touching any address outside 0-4 gets exception 2 and changes nothing; a
 written value out of range gets exception 3 and changes nothing (the whole request is refused,
@@ -50,8 +52,9 @@ IR_CYCLES_DONE = 5  # 5-6
 IR_ENERGY = 7  # 7-8
 IR_BOX_X = 9
 IR_BOX_Y = 10
-IR_COMMAND_NAK = 11  # extra
-IR_COUNT = 12
+IR_COMMAND_NAK = 11
+IR_SUPPLY_ENERGY = 12  # 12-13
+IR_COUNT = 14
 IR_DESIGN_COUNT = 11  # the §4.4 block 0-10 that every line integrator reads
 
 # -- scaling --------------------------------------------------------------------------------------
@@ -135,7 +138,8 @@ class CellStatus:
     last_cycle_energy_J: float = 0.0
     box_x_m: float = 0.0
     box_y_m: float = 0.0
-    command_nak: int = 0  # last refused command_seq (extra register 11)
+    command_nak: int = 0  # last refused command_seq (register 11)
+    last_cycle_supply_energy_J: float = 0.0  # registers 12-13
 
     def __post_init__(self) -> None:
         # Cheap checks (≈ 0.3 µs): a status that cannot be encoded is a program bug, caught here
@@ -155,6 +159,7 @@ def encode_status(status: CellStatus) -> tuple[int, ...]:
     """CellStatus → the IR_COUNT input-register words."""
     cycles_hi, cycles_lo = u32_to_words(status.cycles_done & U32_MAX)
     energy_hi, energy_lo = u32_to_words(j_to_cj(status.last_cycle_energy_J))
+    supply_hi, supply_lo = u32_to_words(j_to_cj(status.last_cycle_supply_energy_J))
     return (
         int(status.state),
         status.command_ack & U16_MASK,
@@ -168,6 +173,8 @@ def encode_status(status: CellStatus) -> tuple[int, ...]:
         m_to_01mm(status.box_x_m) & U16_MASK,
         m_to_01mm(status.box_y_m) & U16_MASK,
         status.command_nak & U16_MASK,
+        supply_hi,
+        supply_lo,
     )
 
 
@@ -186,6 +193,8 @@ def decode_status(words: Sequence[int]) -> CellStatus:
         box_x_m=word_to_int16(words[IR_BOX_X]) * M_PER_01MM,
         box_y_m=word_to_int16(words[IR_BOX_Y]) * M_PER_01MM,
         command_nak=words[IR_COMMAND_NAK] if len(words) > IR_COMMAND_NAK else 0,
+        last_cycle_supply_energy_J=(words_to_u32(words[IR_SUPPLY_ENERGY], words[IR_SUPPLY_ENERGY + 1]) * J_PER_CJ
+                                    if len(words) > IR_SUPPLY_ENERGY + 1 else 0.0),
     )
 
 

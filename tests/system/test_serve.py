@@ -6,6 +6,7 @@ as a subprocess for the CLI). Every wait is on a condition with a timeout, never
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import signal
@@ -23,11 +24,12 @@ from pymodbus.exceptions import ModbusException
 from waiting import wait_for as _wait_for
 
 from plc.app.run import run_cycle
-from plc.app.serve import STATE_FILE, ServeApp, ServeOptions
+from plc.app.serve import ServeApp, ServeOptions
 from plc.config.schema import CellConfig, load_config
 from plc.core.faults import FaultCode
 from plc.core.images import DriveMode
 from plc.line.packml import Command, State
+from plc.line.record import RECORD_FILE
 from plc.line.registers import HR_CONTROLLER, HR_LINE_HEARTBEAT, IR_COUNT, CellStatus, decode_status
 
 UNIT = 1
@@ -129,13 +131,37 @@ class Heartbeat:
         self.client.close()
 
 
+def record_lines(state_dir: Path) -> list[dict]:
+    """STATE_DIR/cycles.jsonl, one dict per finished cycle."""
+    path = state_dir / RECORD_FILE
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+class LogLines(logging.Handler):
+    """The serve logs' messages, as a list (the tests read what an operator would)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.lines: list[str] = []
+        logging.getLogger("plc").addHandler(self)
+        logging.getLogger("plc").setLevel(logging.INFO)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines.append(record.getMessage())
+
+    def close(self) -> None:
+        logging.getLogger("plc").removeHandler(self)
+        super().close()
+
+
 class Served:
     """A ServeApp on a background thread with its line client and heartbeat."""
 
     def __init__(self, cfg: CellConfig, state_dir: Path, max_cycles: int = 0) -> None:
-        self.lines: list[str] = []
-        self.app = ServeApp(cfg, ServeOptions(port=0, pace=PACE, state_dir=state_dir, max_cycles=max_cycles),
-                            log=self.lines.append)
+        self.log = LogLines()
+        self.lines = self.log.lines
+        self.state_dir = state_dir
+        self.app = ServeApp(cfg, ServeOptions(port=0, pace=PACE, state_dir=state_dir, max_cycles=max_cycles))
         self.app.start()
         self.thread = threading.Thread(target=self.app.run, name="serve", daemon=True)
         self.thread.start()
@@ -165,7 +191,8 @@ class Served:
         self.heartbeat.close()
         self.line.close()
         self.app.stop()
-        self.thread.join(15)
+        self.thread.join(WAIT_S)
+        self.log.close()
         assert not self.thread.is_alive(), "serve did not stop"
         assert self.app.error is None, self.app.error
 
@@ -222,10 +249,19 @@ def test_full_cycle_then_second_cycle_after_reset(served, cfg: CellConfig, refer
     assert st.last_cycle_energy_J == pytest.approx(ref_J, rel=0.05)
     _near_target(st, cfg)
 
-    saved = json.loads((tmp_path / "serve" / STATE_FILE).read_text())
-    assert saved["cycles_done"] == 2
-    assert saved["total_energy_J"] == pytest.approx(2 * ref_J, rel=0.05)
+    lines = record_lines(tmp_path / "serve")
+    assert [(r["cycle"], r["completed"], r["fault"]) for r in lines] == [(1, True, None), (2, True, None)]
+    assert sum(r["energy_J"] for r in lines) == pytest.approx(2 * ref_J, rel=0.05)
+    assert lines[1]["energy_J"] == pytest.approx(st.last_cycle_energy_J, abs=0.01)
+    assert lines[1]["energy_supply_J"] == pytest.approx(st.last_cycle_supply_energy_J, abs=0.01)
     assert any("Execute -> Completing" in line for line in s.lines)
+    assert any("monitor 7 fired" in line for line in s.lines)
+    # each cycle's run directory
+    for r in lines:
+        run = tmp_path / "serve" / "cycles" / f"{r['cycle']:08d}"
+        wait_for(run.is_dir, what=f"run directory {run}")  # written after the record line, renamed into place
+        assert json.loads((run / "summary.json").read_text())["completed"]
+        assert (run / "trace.csv").stat().st_size > 0
 
 
 def test_hold_mid_cycle_waits_safely_and_resumes(served, cfg: CellConfig) -> None:
@@ -334,6 +370,9 @@ def test_stop_mid_cycle_then_new_cycle(served, cfg: CellConfig) -> None:
     st = s.cycle()
     assert st.cycles_done == 1
     _near_target(st, cfg)
+    # both cycles are in the record; only the completed one counts
+    wait_for(lambda: len(record_lines(s.state_dir)) == 2, what="two record lines")
+    assert [(r["cycle"], r["completed"]) for r in record_lines(s.state_dir)] == [(1, False), (2, True)]
 
 
 def test_restart_keeps_cycles_done_and_energy(served, cfg: CellConfig, tmp_path: Path) -> None:
@@ -343,21 +382,21 @@ def test_restart_keeps_cycles_done_and_energy(served, cfg: CellConfig, tmp_path:
     # --max-cycles 1: serve ends by itself once the cycle is Complete (its count on disk)
     assert first.app.stopped.wait(WAIT_S), "--max-cycles 1 did not end serve"
     first.thread.join(10)
-    saved1 = json.loads((state_dir / STATE_FILE).read_text())
-    assert saved1["cycles_done"] == 1 and saved1["completed"]
+    saved1 = record_lines(state_dir)
+    assert len(saved1) == 1 and saved1[0]["completed"]
     assert first.app.cell.totals.cycles_done == 1
 
     second = served(state_dir=state_dir)
     st2 = second.line.status()
     assert st2.state == State.STOPPED
     assert st2.cycles_done == 1
-    assert st2.last_cycle_energy_J == pytest.approx(saved1["last_cycle_energy_J"], abs=0.01)
+    assert st2.last_cycle_energy_J == pytest.approx(saved1[0]["energy_J"], abs=0.01)
     st3 = second.cycle()
     assert st3.cycles_done == 2
-    saved = json.loads((state_dir / STATE_FILE).read_text())
-    assert saved["cycles_done"] == 2
-    assert saved["total_energy_J"] == pytest.approx(saved1["last_cycle_energy_J"] + st3.last_cycle_energy_J,
-                                                    abs=0.02)
+    saved = record_lines(state_dir)
+    assert [r["cycle"] for r in saved] == [1, 2]
+    assert sum(r["energy_J"] for r in saved) == pytest.approx(saved1[0]["energy_J"] + st3.last_cycle_energy_J,
+                                                              abs=0.02)
 
 
 def test_modbus_flood_does_not_stall_the_scan(served, cfg: CellConfig, reference: dict) -> None:
@@ -440,8 +479,8 @@ def test_cli_serve_max_cycles(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
-    assert "Completing -> Complete" in out and "stopped in Complete" in out
-    assert json.loads((tmp_path / "cli" / STATE_FILE).read_text())["cycles_done"] == 1
+    assert "Completing -> Complete" in err and "stopped in Complete" in out
+    assert [r["completed"] for r in record_lines(tmp_path / "cli")] == [True]
 
 
 def test_cli_serve_sigterm_is_a_clean_stop(tmp_path: Path) -> None:
@@ -457,15 +496,18 @@ def test_cli_serve_sigterm_is_a_clean_stop(tmp_path: Path) -> None:
             proc.kill()
     assert proc.returncode == 0, err
     assert "stopped in Idle" in out
+    assert "Traceback" not in err
     # the port is free again: the server was stopped, not left behind
     with pytest.raises(OSError):
         socket.create_connection(address, timeout=1).close()
 
 
 def test_cli_serve_bad_modbus_address_exits_2(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "plc", "serve", "--modbus", "nohostport"], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "--modbus" in r.stderr
+    for bad in ("nohostport", ":5020", "no_such host:5020"):
+        r = subprocess.run([sys.executable, "-m", "plc", "serve", "--modbus", bad, "--state-dir", str(tmp_path)],
+                           cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "--modbus" in r.stderr, (bad, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_cell_heartbeat_counts_at_the_configured_rate(served, cfg: CellConfig) -> None:

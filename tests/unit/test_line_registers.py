@@ -54,16 +54,18 @@ def test_status_layout_and_scaling() -> None:
     status = CellStatus(
         state=State.EXECUTE, command_ack=41, cell_heartbeat=65537, monitor=3, fault=0,
         cycles_done=70000, last_cycle_energy_J=723.74, box_x_m=-0.3, box_y_m=0.1, command_nak=40,
+        last_cycle_supply_energy_J=801.5,
     )
     words = encode_status(status)
     assert len(words) == IR_COUNT
-    # 70000 = 0x0001_1170, 72374 cJ = 0x0001_1AB6, -3000 = 0xF448 (two's complement)
-    assert words == (6, 41, 1, 3, 0, 1, 4464, 1, 6838, 62536, 1000, 40)
+    # 70000 = 0x0001_1170, 72374 cJ = 0x0001_1AB6, -3000 = 0xF448 (two's complement), 80150 cJ = 0x0001_3916
+    assert words == (6, 41, 1, 3, 0, 1, 4464, 1, 6838, 62536, 1000, 40, 1, 14614)
     back = decode_status(words)
     assert back.state is State.EXECUTE and back.cycles_done == 70000
     assert back.last_cycle_energy_J == pytest.approx(723.74)
     assert back.box_x_m == pytest.approx(-0.3) and back.box_y_m == pytest.approx(0.1)
     assert back.command_nak == 40
+    assert back.last_cycle_supply_energy_J == pytest.approx(801.5)
     # a master that reads only the §4.4 block 0-10 still decodes
     assert decode_status(words[:11]).command_nak == 0
 
@@ -154,7 +156,7 @@ def test_unmapped_writes_exception_2(limits: TargetLimits, address: int, values:
 def test_input_read_bounds() -> None:
     check_input_read(0, IR_COUNT)
     check_input_read(0, 11)
-    for address, count in ((0, IR_COUNT + 1), (IR_COUNT, 1), (11, 2)):
+    for address, count in ((0, IR_COUNT + 1), (IR_COUNT, 1), (IR_COUNT - 1, 2)):
         with pytest.raises(RegisterError) as err:
             check_input_read(address, count)
         assert err.value.code is ModbusError.ILLEGAL_ADDRESS

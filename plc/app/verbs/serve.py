@@ -5,20 +5,39 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from plc.app.logs import add_logging_arguments
 from plc.app.verbs import Verb
 from plc.app.verbs.common import add_config_args, can_log_path, config_or_exit
 
 
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{n} is negative")
+    return n
+
+
 def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target", choices=("fmu", "virtual", "hw"), default="fmu", help="what the cell drives")
-    p.add_argument("--modbus", metavar="HOST:PORT", help="Modbus TCP listen address (default from config/line.yaml)")
+    p.add_argument("--modbus", metavar="HOST:PORT",
+                   help="serve Modbus TCP here (default: on, at line.host:line.port, unless only --opcua is given)")
+    p.add_argument("--opcua", metavar="opc.tcp://HOST:PORT", help="serve OPC UA (OPC 30050 PackML shape) here")
+    p.add_argument("--metrics", metavar="HOST:PORT", help="serve Prometheus metrics at http://HOST:PORT/metrics")
     p.add_argument("--pace", type=float, default=1.0, metavar="REALTIME_FACTOR",
                    help="cell time per wall time (FMU target; default 1)")
     p.add_argument("--inject", action="append", default=[], metavar="KIND[:WHERE]@T[+DURATION]",
                    help="inject a fault at cycle time T in every cycle (repeatable)")
     p.add_argument("--can-log", type=can_log_path, metavar="FILE", help="record every CAN frame (virtual/hw)")
-    p.add_argument("--state-dir", type=Path, metavar="DIR", help="where cycle counters persist (default runs/serve)")
-    p.add_argument("--max-cycles", type=int, default=0, help="stop after this many cycles (0: never)")
+    p.add_argument("--state-dir", type=Path, metavar="DIR",
+                   help="production record (cycles.jsonl), cycle run directories, line state "
+                        "(default $XDG_STATE_HOME/cablecell or ~/.local/state/cablecell)")
+    p.add_argument("--keep-cycles", type=_count, default=100, metavar="N",
+                   help="run directories kept under STATE_DIR/cycles (newest; default 100)")
+    p.add_argument("--max-cycles", type=_count, default=0, help="stop after this many completed cycles (0: never)")
+    add_logging_arguments(p)
     add_config_args(p)
 
 
@@ -32,6 +51,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 VERB = Verb("serve", "run the cell continuously, commanded by the line PLC",
-            "Runs the cell under PackML, commanded over Modbus TCP, until stopped (SIGINT/SIGTERM).", _args, _run,
-            "exit status: 0 stopped cleanly, 1 failed, 2 bad config or arguments\n"
-            "example: cablecell serve --modbus 127.0.0.1:5020 --pace 10")
+            "Runs the cell under PackML, commanded over Modbus TCP and/or OPC UA, until stopped (SIGINT/SIGTERM). "
+            "Every finished cycle is a line of STATE_DIR/cycles.jsonl.", _args, _run,
+            "exit status: 0 stopped cleanly, 1 failed, 2 bad config, arguments or state directory\n"
+            "example: cablecell serve --modbus 127.0.0.1:5020 --opcua opc.tcp://127.0.0.1:4840 "
+            "--metrics 127.0.0.1:9100 --pace 10")

@@ -1,0 +1,274 @@
+"""The exchange between the scan process and the line-server process (DESIGN §4.4), in shared memory.
+
+The scan never waits on a client, a socket or the other process's interpreter lock: once per scan it
+writes the status snapshot into a seqlock'd block and takes at most one command from a ring; the
+line-server process (Modbus, OPC UA, metrics: plc/line/server_process.py) reads the snapshot when a
+client asks and pushes the clients' commands. Five blocks, all created by the scan process:
+
+    status    scan → line   seqlock block: the snapshot (ST), fault counts by code, the
+                            stop-reason text; `stop` asks the line-server process to end
+    inputs    line → scan   seqlock block: the line's selections (controller, target), when the
+                            Modbus heartbeat last changed, the line-server's own alive time and bound
+                            ports (IN); its text slot carries a start-up error
+    commands  line → scan   ring: one record per client command (ticket, source, seq, command,
+                            the controller and target it starts with, the client's name) and
+                            events (an OPC UA cycle session lost)
+    verdicts  scan → line   ring: (ticket, accepted) for every command taken, so OPC UA can answer
+                            its method call and metrics can count accepted / refused
+    lateness  scan → line   ring: each scan's lateness in seconds, for the metrics histogram
+
+Times are CLOCK_MONOTONIC seconds, which both processes share on Linux.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+
+from plc.line.packml import Command
+from plc.line.registers import CONTROLLERS
+from plc.line.shm import Ring, SeqlockBlock
+
+
+class ST(IntEnum):
+    """Index of each field of the status block (scan → line)."""
+
+    state = 0
+    command_ack = 1
+    cell_heartbeat = 2
+    monitor = 3
+    fault = 4
+    cycles_done = 5
+    last_cycle_energy_J = 6
+    last_cycle_supply_energy_J = 7
+    energy_total_J = 8
+    supply_energy_total_J = 9
+    box_x_m = 10
+    box_y_m = 11
+    command_nak = 12
+    cycles_this_run = 13
+    cur_mach_speed = 14
+    scan_overruns = 15
+    scans = 16
+    published_at = 17
+    stop = 18
+    faults = 19  # fault counts for codes 0..FAULT_SLOTS-1 start here
+
+
+FAULT_SLOTS = 32
+STATUS_LEN = ST.faults + FAULT_SLOTS
+
+
+class IN(IntEnum):
+    """Index of each field of the inputs block (line → scan)."""
+
+    controller = 0
+    target_x_01mm = 1
+    hb_changed_at = 2
+    alive_at = 3
+    ready = 4
+    failed = 5
+    modbus_port = 6
+    opcua_port = 7
+    metrics_port = 8
+
+
+INPUT_LEN = len(IN)
+
+CLIENT_BYTES = 52
+COMMAND_FORMAT = f"<IBBHBBh{CLIENT_BYTES}s"  # ticket, source, kind, seq, command, controller, target, client
+VERDICT_FORMAT = "<IB3x"  # ticket, accepted
+COMMAND_CAPACITY = 64
+VERDICT_CAPACITY = 256
+LATENESS_CAPACITY = 1 << 15  # 32 s of 1 ms scans between two drains
+LINE_STALE_S = 2.0  # the line-server process silent this long: the cell treats the line as gone
+
+
+class Source(IntEnum):
+    """Which line server a command came through (each guards the cycles it started)."""
+
+    MODBUS = 1
+    OPCUA = 2
+
+
+class Kind(IntEnum):
+    COMMAND = 0
+    SESSION_LOST = 1  # the OPC UA session that started the cycle closed or timed out
+
+
+@dataclass(frozen=True, slots=True)
+class LinkNames:
+    status: str
+    inputs: str
+    commands: str
+    verdicts: str
+    lateness: str
+
+
+@dataclass(frozen=True, slots=True)
+class LineRequest:
+    """One record of the command ring, decoded."""
+
+    ticket: int
+    source: Source
+    kind: Kind
+    seq: int  # Modbus command_seq (0 for OPC UA)
+    command: Command | None
+    controller: int
+    target_x_01mm: int
+    client: str
+
+    @property
+    def controller_name(self) -> str:
+        return CONTROLLERS[self.controller] if 0 <= self.controller < len(CONTROLLERS) else CONTROLLERS[0]
+
+
+@dataclass(frozen=True, slots=True)
+class LineInputs:
+    """What the scan reads from the line each scan (besides a request)."""
+
+    request: LineRequest | None
+    heartbeat_age_s: float  # since the Modbus line_heartbeat last changed
+    line_age_s: float  # since the line-server process last said it is alive
+    controller: int
+    target_x_01mm: int
+
+
+def _client_bytes(client: str) -> bytes:
+    return client.encode(errors="replace")[:CLIENT_BYTES]
+
+
+class _Blocks:
+    def __init__(self, names: LinkNames | None) -> None:
+        n = names
+        self.status = SeqlockBlock(STATUS_LEN, None if n is None else n.status)
+        self.inputs = SeqlockBlock(INPUT_LEN, None if n is None else n.inputs, text_bytes=512)
+        self.commands = Ring(COMMAND_FORMAT, COMMAND_CAPACITY, None if n is None else n.commands)
+        self.verdicts = Ring(VERDICT_FORMAT, VERDICT_CAPACITY, None if n is None else n.verdicts)
+        self.lateness_ring = Ring("<d", LATENESS_CAPACITY, None if n is None else n.lateness)
+
+    @property
+    def names(self) -> LinkNames:
+        return LinkNames(self.status.name, self.inputs.name, self.commands.name, self.verdicts.name,
+                         self.lateness_ring.name)
+
+    def close(self) -> None:
+        for block in (self.status, self.inputs, self.commands, self.verdicts, self.lateness_ring):
+            block.close()
+
+
+class ScanLink(_Blocks):
+    """The scan process's side; creates (and at close unlinks) every block."""
+
+    def __init__(self) -> None:
+        super().__init__(None)
+        now = time.monotonic()
+        self.inputs.write([0.0, 0.0, now, now, 0.0, 0.0, 0.0, 0.0, 0.0])
+        self.lateness_dropped = 0
+
+    def publish(self, values: Sequence[float]) -> None:
+        """The status snapshot (STATUS_LEN floats in ST order, then fault counts)."""
+        self.status.write(values)
+
+    def take(self) -> LineInputs:
+        """At most one request, and the line's inputs. Never blocks."""
+        rec = self.commands.pop()
+        vals = self.inputs.read()
+        now = time.monotonic()
+        req = None
+        if rec is not None:
+            ticket, source, kind, seq, command, controller, target, client = rec
+            try:
+                cmd: Command | None = Command(command) if kind == Kind.COMMAND else None
+            except ValueError:
+                cmd = None
+            req = LineRequest(ticket, Source(source), Kind(kind), seq, cmd, controller, target,
+                              client.rstrip(b"\0").decode(errors="replace"))
+        return LineInputs(req, now - vals[IN.hb_changed_at], now - vals[IN.alive_at],
+                          int(vals[IN.controller]), int(vals[IN.target_x_01mm]))
+
+    def answer(self, ticket: int, accepted: bool) -> None:
+        self.verdicts.push(ticket, 1 if accepted else 0)  # full: the line process is gone; nobody waits
+
+    def push_lateness(self, seconds: float) -> None:
+        if not self.lateness_ring.push(seconds):
+            self.lateness_dropped += 1
+
+    def request_stop(self) -> None:
+        self.status.write_at(ST.stop, 1.0)
+
+    # the line-server process's start-up, seen from the scan process
+    @property
+    def ready(self) -> bool:
+        return self.inputs.read_at(IN.ready) > 0
+
+    @property
+    def failure(self) -> str | None:
+        return (self.inputs.read_text() or "failed") if self.inputs.read_at(IN.failed) > 0 else None
+
+    def ports(self) -> dict[str, int]:
+        vals = self.inputs.read()
+        return {"modbus": int(vals[IN.modbus_port]), "opcua": int(vals[IN.opcua_port]),
+                "metrics": int(vals[IN.metrics_port])}
+
+    def reset_inputs_for_restart(self) -> None:
+        """Before a new line-server process attaches: not ready, not failed (selections kept)."""
+        self.inputs.write_at(IN.ready, 0.0)
+        self.inputs.write_at(IN.failed, 0.0)
+        self.inputs.write_text("")
+
+
+class ServerLink(_Blocks):
+    """The line-server process's side: attaches to the scan process's blocks."""
+
+    def __init__(self, names: LinkNames) -> None:
+        super().__init__(names)
+        self.verdicts.skip_all()  # verdicts for a previous line-server process are nobody's now
+        self.lateness_ring.skip_all()
+        self._ticket = int(time.monotonic_ns() & 0x7FFF_FFFF)  # tickets differ across restarts
+        # The line-server process writes from several threads (Modbus, OPC UA, the bridge): one
+        # writer at a time for the seqlock and the ring's producer side.
+        self._lock = threading.Lock()
+
+    def read_status(self) -> tuple[float, ...]:
+        return self.status.read()
+
+    def push(self, source: Source, kind: Kind, seq: int, command: int, client: str) -> int | None:
+        """A request into the command ring; its ticket, or None when the ring is full."""
+        with self._lock:
+            self._ticket = ticket = (self._ticket + 1) & 0xFFFF_FFFF
+            ok = self.commands.push(ticket, int(source), int(kind), seq & 0xFFFF, command & 0xFF,
+                                    int(self.inputs.read_at(IN.controller)) & 0xFF,
+                                    int(self.inputs.read_at(IN.target_x_01mm)), _client_bytes(client))
+        return ticket if ok else None
+
+    def _set(self, index: int, value: float) -> None:
+        with self._lock:
+            self.inputs.write_at(index, value)
+
+    def set_selection(self, controller: int, target_x_01mm: int) -> None:
+        self._set(IN.controller, float(controller))
+        self._set(IN.target_x_01mm, float(target_x_01mm))
+
+    def heartbeat_changed(self) -> None:
+        self._set(IN.hb_changed_at, time.monotonic())
+
+    def alive(self) -> None:
+        self._set(IN.alive_at, time.monotonic())
+
+    def set_ready(self, ports: dict[str, int]) -> None:
+        for key, index in (("modbus", IN.modbus_port), ("opcua", IN.opcua_port), ("metrics", IN.metrics_port)):
+            self._set(index, float(ports.get(key, 0)))
+        self._set(IN.ready, 1.0)
+
+    def set_failed(self, message: str) -> None:
+        with self._lock:
+            self.inputs.write_text(message)
+        self._set(IN.failed, 1.0)
+
+    @property
+    def stop_requested(self) -> bool:
+        return self.status.read_at(ST.stop) > 0

@@ -1,0 +1,299 @@
+"""The line-server process: Modbus, OPC UA and metrics beside the scan process (DESIGN §4.4).
+
+`serve` starts it as `python -m plc.app.line_process` with its options as one JSON object on
+stdin, after creating the shared-memory blocks (plc/line/link.py) it attaches to. Nothing a client
+does here — connections by the thousand, floods, a stuck OPC UA subscription, the interpreter lock
+of this process — can delay the scan: the scan only writes its snapshot and takes a command from a
+ring, without a system call.
+
+Threads: the Modbus server's loop, the OPC UA server's loop, the metrics HTTP server, and the bridge
+(every BRIDGE_PERIOD_S): answers OPC UA calls from the scan's verdicts, counts commands and feeds
+the lateness histogram, mirrors the snapshot into the metrics, says it is alive. The process ends on
+the scan's stop request, on SIGTERM, or when its parent is gone (it never outlives serve's scan
+process: PR_SET_PDEATHSIG and a parent check).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import logging
+import os
+import resource
+import signal
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from plc.config.schema import CellConfig
+from plc.line.link import FAULT_SLOTS, ST, Kind, LinkNames, ServerLink, Source
+from plc.line.modbus_server import Access, Hooks, LineServer, client_allowed
+from plc.line.packml import Command, State
+from plc.line.registers import CellStatus, encode_status, word_to_int16
+from plc.line.status import LineStatus
+
+log = logging.getLogger(__name__)
+
+BRIDGE_PERIOD_S = 0.005
+PENDING_EXPIRY_S = 120.0  # a ticket the scan never answered (it was stopped) is forgotten
+_PR_SET_PDEATHSIG = 1
+
+
+@dataclass
+class ServerOptions:
+    """What the scan process hands over (JSON on stdin)."""
+
+    link: dict[str, str]
+    config: dict[str, Any]
+    parent_pid: int
+    modbus: tuple[str, int] | None = None
+    opcua: str | None = None  # opc.tcp://HOST:PORT
+    metrics: tuple[str, int] | None = None
+    state_dir: str | None = None
+    log_level: str = "INFO"
+    log_file: str | None = None
+    log_format: str = "text"
+    metrics_totals: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        return json.dumps(self.__dict__)
+
+    @classmethod
+    def from_json(cls, text: str) -> ServerOptions:
+        data = json.loads(text)
+        for key in ("modbus", "metrics"):
+            if data.get(key) is not None:
+                data[key] = (str(data[key][0]), int(data[key][1]))
+        return cls(**data)
+
+
+# -- the snapshot, decoded -------------------------------------------------------------------------
+def _state(value: float) -> State:
+    try:
+        return State(int(value))
+    except ValueError:
+        return State.STOPPED  # nothing published yet
+
+
+def cell_status(vals: tuple[float, ...]) -> CellStatus:
+    return CellStatus(
+        state=_state(vals[ST.state]), command_ack=int(vals[ST.command_ack]),
+        cell_heartbeat=int(vals[ST.cell_heartbeat]), monitor=int(vals[ST.monitor]),
+        fault=int(vals[ST.fault]), cycles_done=int(vals[ST.cycles_done]),
+        last_cycle_energy_J=vals[ST.last_cycle_energy_J], box_x_m=vals[ST.box_x_m], box_y_m=vals[ST.box_y_m],
+        command_nak=int(vals[ST.command_nak]), last_cycle_supply_energy_J=vals[ST.last_cycle_supply_energy_J],
+    )
+
+
+def line_status(vals: tuple[float, ...]) -> LineStatus:
+    faults = tuple((code, int(vals[ST.faults + code])) for code in range(1, FAULT_SLOTS) if vals[ST.faults + code])
+    return LineStatus(
+        state=_state(vals[ST.state]), fault=int(vals[ST.fault]), cycles_done=int(vals[ST.cycles_done]),
+        cycles_this_run=int(vals[ST.cycles_this_run]), last_cycle_energy_J=vals[ST.last_cycle_energy_J],
+        last_cycle_supply_energy_J=vals[ST.last_cycle_supply_energy_J], energy_total_J=vals[ST.energy_total_J],
+        supply_energy_total_J=vals[ST.supply_energy_total_J], box_x_m=vals[ST.box_x_m], box_y_m=vals[ST.box_y_m],
+        cur_mach_speed=vals[ST.cur_mach_speed], mach_speed=vals[ST.cur_mach_speed],
+        scan_overruns=int(vals[ST.scan_overruns]), fault_counts=faults,
+    )
+
+
+# -- the bridge ------------------------------------------------------------------------------------
+class Bridge:
+    """The line servers' side of the link: submissions out, verdicts back."""
+
+    def __init__(self, link: ServerLink) -> None:
+        self.link = link
+        self._lock = threading.Lock()
+        self._pending: dict[int, tuple[Command, Future[bool] | None, float]] = {}
+        self.metrics: Any = None  # LineMetrics when serving metrics
+
+    def submit(self, source: Source, command: Command, seq: int, client: str, answer: bool) -> Future[bool] | None:
+        """Into the command ring. With `answer`, a Future the scan's verdict resolves. None: ring full."""
+        fut: Future[bool] | None = Future() if answer else None
+        with self._lock:  # the ticket is known only once pushed; the verdict cannot come before we store it
+            ticket = self.link.push(source, Kind.COMMAND, seq, int(command), client)
+            if ticket is None:
+                return None
+            self._pending[ticket] = (command, fut, time.monotonic())
+        return fut if fut is not None else Future()
+
+    def session_lost(self, client: str) -> None:
+        if self.link.push(Source.OPCUA, Kind.SESSION_LOST, 0, 0, client) is None:
+            log.error("command ring full: the lost OPC UA session %s could not be reported", client)
+
+    def step(self) -> None:
+        link = self.link
+        for ticket, accepted in link.verdicts.pop_all():
+            with self._lock:
+                entry = self._pending.pop(ticket, None)
+            if entry is None:
+                continue
+            command, fut, _ = entry
+            if self.metrics is not None:
+                self.metrics.count_command(command, bool(accepted))
+            if fut is not None and not fut.done():
+                fut.set_result(bool(accepted))
+        if self.metrics is not None:
+            samples = [rec[0] for rec in link.lateness_ring.pop_all()]
+            if samples:
+                self.metrics.observe_lateness_many(samples)
+            self.metrics.update(line_status(link.read_status()))
+        else:
+            link.lateness_ring.skip_all()
+        link.alive()
+
+    def expire(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            old = [t for t, (_, _, at) in self._pending.items() if now - at > PENDING_EXPIRY_S]
+            for t in old:
+                del self._pending[t]
+
+
+class _LinkHooks(Hooks):
+    """The Modbus server's hooks onto the link."""
+
+    def __init__(self, bridge: Bridge) -> None:
+        self.bridge = bridge
+
+    def status_words(self) -> tuple[int, ...]:
+        return encode_status(cell_status(self.bridge.link.read_status()))
+
+    def submit(self, command: Command, seq: int, client: str) -> bool:
+        return self.bridge.submit(Source.MODBUS, command, seq, client, answer=False) is not None
+
+    def holding_changed(self, words: tuple[int, ...], heartbeat_changed: bool) -> None:
+        link = self.bridge.link
+        link.set_selection(words[3], word_to_int16(words[4]))
+        if heartbeat_changed:
+            link.heartbeat_changed()
+
+
+# -- the process -----------------------------------------------------------------------------------
+class LineServers:
+    """The servers of one line-server process (also usable in a thread for tests of the wiring)."""
+
+    def __init__(self, opts: ServerOptions) -> None:
+        self.opts = opts
+        self.cfg: CellConfig = CellConfig.model_validate(opts.config)
+        self.link = ServerLink(LinkNames(**opts.link))
+        self.bridge = Bridge(self.link)
+        self.modbus: LineServer | None = None
+        self.opcua: Any = None
+        self.metrics: Any = None
+        self.ports: dict[str, int] = {}
+        self.stop_event = threading.Event()
+
+    def start(self) -> None:
+        cfg, opts = self.cfg, self.opts
+        line = cfg.line
+        access = Access.from_config(cfg)
+        if opts.modbus is not None:
+            host, port = opts.modbus
+            self.modbus = LineServer(cfg, host=host, port=port, hooks=_LinkHooks(self.bridge), access=access)
+            self.modbus.start()
+            self.ports["modbus"] = self.modbus.address[1]
+        else:
+            # no Modbus server: the selection the line would have written is the config's
+            from plc.line.registers import m_to_01mm
+
+            self.link.set_selection(0, m_to_01mm(cfg.task.target_x))
+        if opts.opcua is not None:
+            from plc.line.opcua_server import OpcUaConfig, OpcUaServer
+
+            ocfg = OpcUaConfig(
+                endpoint=opts.opcua, namespace_uri=line.opcua_namespace_uri,
+                state_dir=Path(opts.state_dir) if opts.state_dir else None,
+                certificate=Path(line.opcua_certificate) if line.opcua_certificate else None,
+                private_key=Path(line.opcua_private_key) if line.opcua_private_key else None,
+                users=dict(line.opcua_users),
+                command_users=frozenset(line.opcua_command_users) if line.opcua_command_users is not None else None,
+                session_timeout_s=line.opcua_session_timeout_s,
+                allowed_client=None if access.allowed is None else (lambda h: client_allowed(access.allowed, h)),
+                command_client=None if access.command is None else (lambda h: client_allowed(access.command, h)),
+            )
+            self.opcua = OpcUaServer(
+                ocfg, status=lambda: line_status(self.link.read_status()),
+                submit=lambda command, client: self.bridge.submit(Source.OPCUA, command, 0, client, answer=True)
+                or False,
+                on_cycle_session_lost=lambda info: self.bridge.session_lost(info.client),
+            )
+            self.opcua.start()
+            self.ports["opcua"] = self.opcua.address[1]
+        if opts.metrics is not None:
+            from plc.line.metrics import LineMetrics
+
+            t = opts.metrics_totals
+            self.metrics = LineMetrics(cycles_done=int(t.get("cycles_done", 0)),
+                                       energy_total_J=float(t.get("energy_total_J", 0.0)),
+                                       supply_energy_total_J=float(t.get("supply_energy_total_J", 0.0)))
+            self.ports["metrics"] = self.metrics.serve(*opts.metrics)[1]
+            self.bridge.metrics = self.metrics
+        self.bridge.step()
+        # the line PLC gets a full heartbeat_timeout_s from now before the cell calls it stale
+        self.link.heartbeat_changed()
+        self.link.set_ready(self.ports)
+
+    def run(self) -> None:
+        """The bridge until stopped (stop request, SIGTERM, parent gone)."""
+        parent = self.opts.parent_pid
+        n = 0
+        while not self.stop_event.is_set():
+            self.bridge.step()
+            if self.link.stop_requested:
+                log.debug("the scan process asked the line servers to stop")
+                break
+            n += 1
+            if n % 200 == 0:
+                self.bridge.expire()
+                if os.getppid() != parent:
+                    log.error("serve's scan process is gone: the line servers stop")
+                    break
+            self.stop_event.wait(BRIDGE_PERIOD_S)
+
+    def stop(self) -> None:
+        for srv in (self.opcua, self.modbus, self.metrics):
+            if srv is not None:
+                with contextlib.suppress(Exception):
+                    srv.stop()
+        self.link.close()
+
+
+def die_with_parent() -> None:
+    """Linux: SIGTERM to this process when its parent dies (even by SIGKILL)."""
+    with contextlib.suppress(Exception):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def raise_file_limit() -> None:
+    """Use the whole hard limit of open files: a connection flood meets the connection cap first."""
+    with contextlib.suppress(ValueError, OSError):
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        if soft < hard:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+
+
+def serve_line(opts: ServerOptions) -> int:
+    """The line-server process's body (logging already set up by the caller, plc.app.line_process)."""
+    servers = LineServers(opts)
+    signal.signal(signal.SIGTERM, lambda *_: servers.stop_event.set())
+    if os.getppid() != opts.parent_pid:
+        servers.stop()
+        return 1
+    try:
+        servers.start()
+    except Exception as exc:  # noqa: BLE001 (reported to the scan process in one line)
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        servers.link.set_failed(text)
+        servers.stop()
+        return 1
+    try:
+        servers.run()
+    finally:
+        servers.stop()
+    return 0

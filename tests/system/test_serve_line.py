@@ -1,0 +1,395 @@
+"""`serve` with its line servers in the line-server process: OPC UA (asyncua and node-opcua clients),
+Modbus and OPC UA at once, Prometheus metrics, the production record across SIGKILL restarts.
+
+Every wait is on a condition with a generous timeout (tests/waiting.py), never on a duration.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import urllib.request
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from asyncua import Client, ua
+from prometheus_client.parser import text_string_to_metric_families
+from pymodbus.client import ModbusTcpClient
+from waiting import wait_for
+
+from plc.app.serve import ServeApp, ServeOptions
+from plc.config.schema import CellConfig, load_config
+from plc.line.packml import Command, State
+from plc.line.record import RECORD_FILE
+from plc.line.registers import HR_LINE_HEARTBEAT, IR_COUNT, CellStatus, decode_status
+
+PACE = 20.0
+WAIT_S = 120.0
+UNIT = 1
+REPO = Path(__file__).resolve().parents[2]
+NODE_DIR = REPO / "tests" / "integration" / "opcua_client_node"
+MS = "BaseStateMachine/MachineState"
+ES = "BaseStateMachine/MachineState/ExecuteState"
+
+
+def record_lines(state_dir: Path) -> list[dict]:
+    path = state_dir / RECORD_FILE
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+@pytest.fixture(scope="module")
+def cfg() -> CellConfig:
+    return load_config()
+
+
+# -- clients ------------------------------------------------------------------------------------------
+class Ua:
+    """A synchronous face on an asyncua client running on a loop of its own thread."""
+
+    def __init__(self, endpoint: str, ns_uri: str) -> None:
+        self.loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+        self._thread.start()
+        self.client = Client(endpoint, timeout=30)
+        self._run(self.client.connect())
+        self.ns = self._run(self.client.get_namespace_index(ns_uri))
+
+    def _run(self, coro: Any) -> Any:
+        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(WAIT_S)
+
+    def nid(self, path: str) -> ua.NodeId:
+        return ua.NodeId("Cell." + path.replace("/", "."), self.ns)
+
+    def read(self, path: str) -> Any:
+        return self._run(self.client.get_node(self.nid(path)).read_value())
+
+    def call(self, obj: str, method: str) -> ua.StatusCode:
+        """The method's status: Good, or the Bad code it answered."""
+
+        async def call() -> ua.StatusCode:
+            try:
+                await self.client.get_node(self.nid(obj)).call_method(self.nid(f"{obj}/{method}"))
+            except ua.UaStatusCodeError as exc:
+                return ua.StatusCode(exc.code)
+            return ua.StatusCode(ua.StatusCodes.Good)
+
+        return self._run(call())
+
+    def state(self) -> int:
+        return int(self.read("Status/StateCurrent"))
+
+    def wait_state(self, state: State) -> None:
+        wait_for(lambda: self.state() == int(state), WAIT_S, f"OPC UA StateCurrent {state.name}")
+
+    def subscribe(self, paths: list[str], period_ms: float = 10.0) -> list[Any]:
+        seen: list[Any] = []
+
+        class Handler:
+            def datachange_notification(self, node: Any, val: Any, data: Any) -> None:
+                seen.append(val)
+
+        async def sub() -> None:
+            s = await self.client.create_subscription(period_ms, Handler())
+            await s.subscribe_data_change([self.client.get_node(self.nid(p)) for p in paths])
+
+        self._run(sub())
+        return seen
+
+    def close(self) -> None:
+        try:
+            self._run(self.client.disconnect())
+        finally:
+            self.loop.call_soon_threadsafe(self.loop.stop)
+            self._thread.join(WAIT_S)
+
+
+class Line:
+    """The line PLC over Modbus, with its heartbeat on a client of its own."""
+
+    def __init__(self, address: tuple[str, int]) -> None:
+        self.client = ModbusTcpClient(address[0], port=address[1], timeout=5, retries=0)
+        assert self.client.connect()
+        self.seq = 0
+        self._hb = ModbusTcpClient(address[0], port=address[1], timeout=5, retries=0)
+        assert self._hb.connect()
+        self._quit = threading.Event()
+        self._thread = threading.Thread(target=self._beat, daemon=True)
+        self._thread.start()
+
+    def _beat(self) -> None:
+        n = 0
+        while not self._quit.wait(0.02):
+            n += 1
+            try:
+                self._hb.write_register(HR_LINE_HEARTBEAT, n & 0xFFFF, device_id=UNIT)
+            except Exception:  # noqa: BLE001 (serve ended)
+                return
+
+    def status(self) -> CellStatus:
+        rr = self.client.read_input_registers(0, count=IR_COUNT, device_id=UNIT)
+        assert not rr.isError(), rr
+        return decode_status(rr.registers)
+
+    def command(self, cmd: Command) -> CellStatus:
+        self.seq += 1
+        seq = self.seq
+        assert not self.client.write_registers(0, [int(cmd), seq], device_id=UNIT).isError()
+        def answered() -> CellStatus | None:
+            st = self.status()
+            return st if seq in (st.command_ack, st.command_nak) else None
+
+        return wait_for(answered, WAIT_S, f"handshake of {cmd.name}")
+
+    def wait_state(self, state: State) -> CellStatus:
+        def reached() -> CellStatus | None:
+            st = self.status()
+            return st if st.state == state else None
+
+        return wait_for(reached, WAIT_S, f"state {state.name}")
+
+    def close(self) -> None:
+        self._quit.set()
+        self._thread.join(WAIT_S)
+        self._hb.close()
+        self.client.close()
+
+
+def scrape(address: tuple[str, int]) -> dict[str, float]:
+    """/metrics parsed with prometheus_client's parser: sample name{labels} → value."""
+    text = urllib.request.urlopen(f"http://{address[0]}:{address[1]}/metrics", timeout=30).read().decode()
+    out: dict[str, float] = {}
+    for family in text_string_to_metric_families(text):
+        for sample in family.samples:
+            labels = ",".join(f'{k}="{v}"' for k, v in sorted(sample.labels.items()))
+            out[f"{sample.name}{{{labels}}}" if labels else sample.name] = sample.value
+    return out
+
+
+# -- serve in process ------------------------------------------------------------------------------------
+@pytest.fixture
+def serving(cfg: CellConfig, tmp_path: Path) -> Iterator[Callable[..., ServeApp]]:
+    apps: list[tuple[ServeApp, threading.Thread]] = []
+
+    def start(**kw: Any) -> ServeApp:
+        opts = ServeOptions(pace=kw.pop("pace", PACE), state_dir=kw.pop("state_dir", tmp_path / "state"), **kw)
+        app = ServeApp(kw.pop("cfg", cfg), opts)
+        app.start()
+        th = threading.Thread(target=app.run, daemon=True)
+        th.start()
+        apps.append((app, th))
+        return app
+
+    yield start
+    for app, th in apps:
+        app.stop()
+        th.join(WAIT_S)
+        assert not th.is_alive(), "serve did not stop"
+        assert app.error is None, app.error
+
+
+def test_asyncua_drives_a_cycle_and_unhold_in_complete_is_bad(serving, cfg: CellConfig) -> None:
+    app = serving(modbus=False, opcua="opc.tcp://127.0.0.1:0", metrics=("127.0.0.1", 0))
+    with pytest.raises(Exception, match="no Modbus server"):
+        _ = app.address
+    c = Ua(app.opcua_endpoint, cfg.line.opcua_namespace_uri)
+    try:
+        assert c.state() == State.STOPPED
+        assert c.call(ES, "Start").name == "BadInvalidState"  # Start in Stopped: refused, nothing changes
+        assert c.state() == State.STOPPED
+        assert c.call(MS, "Reset").is_good()
+        c.wait_state(State.IDLE)
+        assert c.call(ES, "Start").is_good()
+        c.wait_state(State.COMPLETE)
+        assert c.read("BaseStateMachine/CurrentState").Text == "Complete"
+        assert c.read("Admin/CyclesDone") == 1
+        energy = c.read("Admin/LastCycleEnergy")
+        assert energy > 0 and c.read("Admin/LastCycleSupplyEnergy") > 0
+        assert c.read("Admin/EnergyTotal") == pytest.approx(energy)
+        assert c.read("Admin/StopReason") == 0
+        bad = c.call(ES, "Unhold")
+        assert bad.name == "BadInvalidState"
+        assert c.state() == State.COMPLETE and c.read("Admin/CyclesDone") == 1
+        lines = record_lines(app.state_dir)
+        assert len(lines) == 1 and lines[0]["completed"] and lines[0]["energy_J"] == pytest.approx(energy, abs=0.01)
+        assert set(lines[0]) == {"cycle", "started", "ended", "controller", "completed", "fault", "energy_J",
+                                 "energy_motors_J", "energy_brakes_J", "energy_supply_J", "task_time_s", "box_x_m",
+                                 "box_y_m", "peak_tension_N"}
+        m = scrape(app.metrics_address)
+        assert m["cablecell_cycles_total"] == 1
+        assert m["cablecell_packml_state"] == State.COMPLETE
+        assert m["cablecell_last_cycle_energy_joules"] == pytest.approx(energy)
+        assert m['cablecell_line_commands_total{command="start",result="accepted"}'] == 1
+        assert m['cablecell_line_commands_total{command="start",result="refused"}'] == 1
+        assert m['cablecell_line_commands_total{command="unhold",result="refused"}'] == 1
+    finally:
+        c.close()
+
+
+def test_modbus_and_opcua_share_one_state_and_metrics_agree(serving, cfg: CellConfig) -> None:
+    # at --pace 4 the 0.25 ms scans keep their deadlines, so the lateness histogram has samples (an
+    # overrun scan has no lateness sample: it is counted in cablecell_scan_overruns_total)
+    app = serving(port=0, opcua="opc.tcp://127.0.0.1:0", metrics=("127.0.0.1", 0), pace=4.0)
+    line = Line(app.address)
+    c = Ua(app.opcua_endpoint, cfg.line.opcua_namespace_uri)
+    try:
+        seen = c.subscribe(["Status/StateCurrent", "Admin/CyclesDone"])
+        line.command(Command.RESET)
+        c.wait_state(State.IDLE)  # a Modbus command, seen on OPC UA
+        assert c.call(ES, "Start").is_good()
+        line.wait_state(State.EXECUTE)  # an OPC UA command, seen on Modbus
+        st = line.command(Command.HOLD)
+        assert st.command_ack == line.seq
+        c.wait_state(State.HELD)
+        assert c.call(ES, "Unhold").is_good()
+        st = line.wait_state(State.COMPLETE)
+        c.wait_state(State.COMPLETE)
+        wait_for(lambda: 1 in seen, WAIT_S, "CyclesDone = 1 notified to the subscription")
+        assert st.cycles_done == 1 == c.read("Admin/CyclesDone")
+        assert st.last_cycle_energy_J == pytest.approx(c.read("Admin/LastCycleEnergy"), abs=0.01)
+        assert st.last_cycle_supply_energy_J == pytest.approx(c.read("Admin/LastCycleSupplyEnergy"), abs=0.01)
+        m = scrape(app.metrics_address)
+        assert m["cablecell_cycles_total"] == c.read("Admin/CyclesDone")
+        assert m["cablecell_packml_state"] == c.read("Status/StateCurrent")
+        assert m["cablecell_last_cycle_energy_joules"] == pytest.approx(c.read("Admin/LastCycleEnergy"))
+        assert m["cablecell_energy_joules_total"] == pytest.approx(c.read("Admin/EnergyTotal"))
+        assert m['cablecell_line_commands_total{command="hold",result="accepted"}'] == 1
+        assert m['cablecell_line_commands_total{command="unhold",result="accepted"}'] == 1
+        assert m["cablecell_scan_lateness_seconds_count"] > 0
+        assert "cablecell_faults_total" in "".join(m)
+    finally:
+        c.close()
+        line.close()
+
+
+def test_the_opcua_session_that_started_the_cycle_closing_holds_with_fault_12(serving, cfg: CellConfig) -> None:
+    app = serving(modbus=False, opcua="opc.tcp://127.0.0.1:0")
+    starter = Ua(app.opcua_endpoint, cfg.line.opcua_namespace_uri)
+    watcher = Ua(app.opcua_endpoint, cfg.line.opcua_namespace_uri)
+    try:
+        assert starter.call(MS, "Reset").is_good()
+        watcher.wait_state(State.IDLE)
+        assert starter.call(ES, "Start").is_good()
+        watcher.wait_state(State.EXECUTE)
+        starter.close()
+        watcher.wait_state(State.HELD)
+        assert watcher.read("Admin/StopReason") == 12
+        assert watcher.call(ES, "Unhold").is_good()  # a live session takes the cycle over
+        watcher.wait_state(State.COMPLETE)
+        assert watcher.read("Admin/CyclesDone") == 1
+    finally:
+        watcher.close()
+
+
+# -- serve as a process -----------------------------------------------------------------------------------
+def spawn(state_dir: Path, *extra: str) -> tuple[subprocess.Popen, dict[str, str]]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plc", "serve", "--pace", str(PACE), "--state-dir", str(state_dir), *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert proc.stdout is not None
+    where: dict[str, str] = {}
+    for line in proc.stdout:
+        if line.startswith("listening on "):
+            where["modbus"] = line.split()[-1]
+        elif line.startswith("opcua on "):
+            where["opcua"] = line.split()[-1]
+        elif line.startswith("state "):
+            return proc, where
+    proc.kill()
+    raise AssertionError(f"serve ended before it was ready (status {proc.wait()})")
+
+
+def _hostport(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    return host, int(port)
+
+
+def test_cycles_jsonl_stays_consistent_with_cycles_done_across_sigkill(tmp_path: Path) -> None:
+    state = tmp_path / "kill"
+    largest_seen = 0
+    for kill_in in (State.EXECUTE, State.COMPLETING, State.COMPLETE):
+        proc, where = spawn(state, "--modbus", "127.0.0.1:0")
+        line = Line(_hostport(where["modbus"]))
+        try:
+            st = line.status()
+            completed = sum(r["completed"] for r in record_lines(state))
+            assert st.state == State.STOPPED  # a restarted cell starts Stopped
+            assert st.cycles_done == completed >= largest_seen
+            line.command(Command.RESET)
+            line.wait_state(State.IDLE)
+            line.command(Command.START)
+
+            def reached(line: Line = line, kill_in: State = kill_in) -> bool:
+                nonlocal largest_seen
+                s = line.status()
+                largest_seen = max(largest_seen, s.cycles_done)
+                return s.state == kill_in or (kill_in is State.COMPLETING and s.state == State.COMPLETE)
+
+            wait_for(reached, WAIT_S, f"state {kill_in.name}")
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(WAIT_S)
+            line.close()
+    proc, where = spawn(state, "--modbus", "127.0.0.1:0")
+    line = Line(_hostport(where["modbus"]))
+    try:
+        st = line.status()
+        lines = record_lines(state)
+        assert [r["cycle"] for r in lines] == list(range(1, len(lines) + 1))
+        assert st.cycles_done == sum(r["completed"] for r in lines) >= largest_seen >= 1
+    finally:
+        line.close()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(WAIT_S)
+
+
+@pytest.fixture(scope="module")
+def node_client() -> Path:
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        pytest.skip("node/npm not installed: the node-opcua client check needs Node.js")
+    if not (NODE_DIR / "node_modules" / "node-opcua-client").is_dir():
+        try:
+            done = subprocess.run([npm, "ci", "--no-audit", "--no-fund", "--loglevel=error"], cwd=NODE_DIR,
+                                  capture_output=True, text=True, timeout=600)
+        except subprocess.TimeoutExpired:
+            pytest.skip("npm ci of node-opcua-client did not finish in 600 s")
+        if done.returncode != 0:
+            pytest.skip(f"npm ci of node-opcua-client failed: {done.stderr.strip()[-500:]}")
+    return NODE_DIR / "drive_cycle.js"
+
+
+def test_node_opcua_drives_a_whole_cycle_on_serve(node_client: Path, cfg: CellConfig, tmp_path: Path) -> None:
+    """The issue's must-show: a client other than asyncua, no Modbus server, serve --opcua --pace 10."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plc", "serve", "--pace", "10", "--opcua", "opc.tcp://127.0.0.1:0",
+         "--state-dir", str(tmp_path / "node")], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert proc.stdout is not None
+        endpoint = None
+        for line in proc.stdout:
+            assert not line.startswith("listening on "), "a Modbus server was started"
+            if line.startswith("opcua on "):
+                endpoint = line.split()[-1]
+            if line.startswith("state "):
+                break
+        assert endpoint is not None
+        done = subprocess.run(["node", str(node_client), endpoint, cfg.line.opcua_namespace_uri, "300"],
+                              capture_output=True, text=True, timeout=600)
+        out = json.loads(done.stdout.strip().splitlines()[-1])
+        assert done.returncode == 0 and out["ok"], out
+        assert 17 in out["states"] and out["cyclesDone"] == 1 and out["lastCycleEnergy"] > 0
+        assert out["unholdInComplete"].startswith("Bad") and out["stateAfterUnhold"] == 17
+        assert len(record_lines(tmp_path / "node")) == 1
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(WAIT_S)

@@ -141,7 +141,7 @@ def serve_window(cfg: CellConfig, seconds: float, poll_s: float | None, flood: i
                  opcua: bool = False, subscribe: bool = False) -> tuple[ScanStats, list[float], list[int]]:
     """Start a swing cycle on a fresh serve (pace 1) and measure `seconds` of Execute."""
     if poll_s is None:  # nobody talks to the cell: without a heartbeat it would (rightly) go to Held
-        cfg = cfg.model_copy(update={"line": cfg.line.model_copy(update={"heartbeat_timeout_s": 1e6})})
+        cfg = cfg.model_copy(update={"line": cfg.line.model_copy(update={"heartbeat_timeout_s": 3600.0})})
     with tempfile.TemporaryDirectory() as tmp:
         app = ServeApp(cfg, ServeOptions(port=0, pace=1.0, state_dir=Path(tmp),
                                          opcua="opc.tcp://127.0.0.1:0" if opcua else None, modbus=True))

@@ -174,6 +174,13 @@ class ServeApp:
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def start(self) -> None:
+        try:
+            self._start()
+        except BaseException:
+            self.close()  # nothing left behind: target closed, shared memory unlinked
+            raise
+
+    def _start(self) -> None:
         cfg, opts = self.cfg, self.opts
         for module in ("plc.methods.swing", "plc.methods.ptp"):
             # everything the scan needs is imported now: a deferred import on the scan thread can

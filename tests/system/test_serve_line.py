@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -179,8 +181,9 @@ def serving(cfg: CellConfig, tmp_path: Path) -> Iterator[Callable[..., ServeApp]
     apps: list[tuple[ServeApp, threading.Thread]] = []
 
     def start(**kw: Any) -> ServeApp:
+        c = kw.pop("cfg", cfg)
         opts = ServeOptions(pace=kw.pop("pace", PACE), state_dir=kw.pop("state_dir", tmp_path / "state"), **kw)
-        app = ServeApp(kw.pop("cfg", cfg), opts)
+        app = ServeApp(c, opts)
         app.start()
         th = threading.Thread(target=app.run, daemon=True)
         th.start()
@@ -393,3 +396,134 @@ def test_node_opcua_drives_a_whole_cycle_on_serve(node_client: Path, cfg: CellCo
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(WAIT_S)
+
+
+# -- reliability and access (issue 19) --------------------------------------------------------------------
+def test_a_record_that_cannot_be_written_is_fault_15_and_nothing_is_counted(serving, tmp_path: Path) -> None:
+    app = serving(port=0)
+    app.record.path = tmp_path / "a-directory"  # appending to a directory fails (EISDIR), even as root
+    app.record.path.mkdir()
+    line = Line(app.address)
+    try:
+        line.command(Command.RESET)
+        line.wait_state(State.IDLE)
+        line.command(Command.START)
+        st = line.wait_state(State.ABORTED)
+        assert st.fault == 15 and st.cycles_done == 0
+        line.command(Command.CLEAR)
+        assert line.wait_state(State.STOPPED).fault == 0
+    finally:
+        line.close()
+
+
+def test_clients_outside_command_clients_read_but_cannot_command(serving, cfg: CellConfig) -> None:
+    c = load_config(overrides=["line.command_clients=[10.0.0.0/8]"])
+    app = serving(cfg=c, port=0, opcua="opc.tcp://127.0.0.1:0")
+    modbus = ModbusTcpClient(app.address[0], port=app.address[1], timeout=5, retries=0)
+    assert modbus.connect()
+    ua_client = Ua(app.opcua_endpoint, cfg.line.opcua_namespace_uri)
+    try:
+        assert decode_status(modbus.read_input_registers(0, count=IR_COUNT, device_id=UNIT).registers).state == 2
+        rr = modbus.write_registers(0, [1, 1], device_id=UNIT)
+        assert rr.isError() and rr.exception_code == 1
+        assert ua_client.call(MS, "Reset").name == "BadUserAccessDenied"
+        assert ua_client.state() == State.STOPPED
+    finally:
+        ua_client.close()
+        modbus.close()
+
+
+def test_opcua_sessions_from_outside_allowed_clients_are_refused(serving, cfg: CellConfig) -> None:
+    c = load_config(overrides=["line.allowed_clients=[10.0.0.0/8]"])
+    app = serving(cfg=c, modbus=False, opcua="opc.tcp://127.0.0.1:0")
+    with pytest.raises(Exception):  # noqa: B017 (asyncua raises its own error types for a refused session)
+        Ua(app.opcua_endpoint, cfg.line.opcua_namespace_uri)
+
+
+def _serve_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "plc", "serve", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=WAIT_S)
+
+
+@pytest.mark.parametrize("state_dir", ["/proc/cablecell-state", "/dev/null/x"])
+def test_an_unwritable_state_dir_is_exit_2_in_one_line(state_dir: str) -> None:
+    r = _serve_cli("--state-dir", state_dir)
+    assert r.returncode == 2 and "not writable" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_corrupt_line_state_or_record_is_exit_2_naming_it(tmp_path: Path) -> None:
+    for name, text in (("line_state.json", '{"cycles_done": NaN}'), ("line_state.json", '{"cycles_done": 1e400}'),
+                       ("line_state.json", '{"cycles_done": true}'), ("line_state.json", "\x00\x01binary"),
+                       ("cycles.jsonl", '{"cycle": 1}\n')):
+        d = tmp_path / f"s{abs(hash(text))}"
+        d.mkdir()
+        (d / name).write_text(text)
+        r = _serve_cli("--state-dir", str(d))
+        assert r.returncode == 2 and str(d / name) in r.stderr, (text, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_an_empty_host_is_refused_and_a_wildcard_one_warned(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from plc.app.serve import check_host
+    from plc.line.persistence import ServeError
+
+    for args in (["--set", 'line.host=""'], ["--modbus", ":5020"], ["--opcua", "opc.tcp://:4840"],
+                 ["--metrics", ":9100"]):
+        r = _serve_cli("--state-dir", str(tmp_path), *args)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+    caplog.set_level(logging.WARNING, "plc.app.serve")
+    check_host("0.0.0.0", "--modbus")
+    assert any("open to the network" in r.getMessage() for r in caplog.records)
+    with pytest.raises(ServeError):
+        check_host("", "--modbus")
+
+
+def test_serve_under_one_and_a_half_times_its_file_limit_in_idle_connections(tmp_path: Path) -> None:
+    """The line keeps its connection, completes a cycle and persists it while idle connections flood."""
+    import resource
+
+    prlimit = shutil.which("prlimit")
+    if prlimit is None:
+        pytest.skip("prlimit (util-linux) not installed")
+    limit = 512
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard < 2 * limit:
+        pytest.skip(f"the test itself needs {2 * limit} descriptors (hard limit {hard})")
+    resource.setrlimit(resource.RLIMIT_NOFILE, (max(soft, 2 * limit), hard))
+    proc = subprocess.Popen(
+        [prlimit, f"--nofile={limit}:{limit}", sys.executable, "-m", "plc", "serve", "--pace", str(PACE),
+         "--modbus", "127.0.0.1:0", "--state-dir", str(tmp_path / "fd")],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    flood: list[socket.socket] = []
+    try:
+        assert proc.stdout is not None
+        where = None
+        for out in proc.stdout:
+            if out.startswith("listening on "):
+                where = _hostport(out.split()[-1])
+            if out.startswith("state "):
+                break
+        assert where is not None
+        line = Line(where)  # the line PLC is connected before the flood
+        try:
+            for _ in range(limit * 3 // 2):
+                try:
+                    flood.append(socket.create_connection(where, timeout=5))
+                except OSError:
+                    break  # the listener is at its limit: what matters is the line's service
+            line.command(Command.RESET)
+            line.wait_state(State.IDLE)
+            line.command(Command.START)
+            st = line.wait_state(State.COMPLETE)
+            assert st.cycles_done == 1
+            assert [r["completed"] for r in record_lines(tmp_path / "fd")] == [True]
+        finally:
+            line.close()
+    finally:
+        for s in flood:
+            s.close()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 0, err[-2000:]
+    assert len(err) < 200_000  # logged per interval, not per connection

@@ -27,14 +27,16 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 from plc.line.packml import Command
 from plc.line.registers import CONTROLLERS
 from plc.line.shm import Ring, SeqlockBlock
 
 
-class ST(IntEnum):
-    """Index of each field of the status block (scan → line)."""
+class ST:
+    """Index of each field of the status block (scan → line); plain ints (an IntEnum index costs
+    microseconds per scan)."""
 
     state = 0
     command_ack = 1
@@ -62,7 +64,7 @@ FAULT_SLOTS = 32
 STATUS_LEN = ST.faults + FAULT_SLOTS
 
 
-class IN(IntEnum):
+class IN:
     """Index of each field of the inputs block (line → scan)."""
 
     controller = 0
@@ -76,7 +78,7 @@ class IN(IntEnum):
     metrics_port = 8
 
 
-INPUT_LEN = len(IN)
+INPUT_LEN = 9
 
 CLIENT_BYTES = 52
 COMMAND_FORMAT = f"<IBBHBBh{CLIENT_BYTES}s"  # ticket, source, kind, seq, command, controller, target, client
@@ -126,9 +128,8 @@ class LineRequest:
         return CONTROLLERS[self.controller] if 0 <= self.controller < len(CONTROLLERS) else CONTROLLERS[0]
 
 
-@dataclass(frozen=True, slots=True)
-class LineInputs:
-    """What the scan reads from the line each scan (besides a request)."""
+class LineInputs(NamedTuple):
+    """What the scan reads from the line each scan (a NamedTuple: built every scan)."""
 
     request: LineRequest | None
     heartbeat_age_s: float  # since the Modbus line_heartbeat last changed
@@ -175,7 +176,7 @@ class ScanLink(_Blocks):
 
     def take(self) -> LineInputs:
         """At most one request, and the line's inputs. Never blocks."""
-        rec = self.commands.pop()
+        rec = self.commands.pop() if len(self.commands) else None
         vals = self.inputs.read()
         now = time.monotonic()
         req = None

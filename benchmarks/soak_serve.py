@@ -8,7 +8,8 @@ scan lateness (p50/p99 from the metrics histogram) in windows with and without t
 
     python benchmarks/soak_serve.py [--cycles 300] [--seed 1] [--pace 20] [--kill-every 25] [--flood-every 5]
 
-Everything stays on loopback; every loop is bounded in count and time.
+Everything stays on loopback; every loop is bounded in count and time. The lateness figures mean
+something at --pace 1 only (at --pace 20 the 50 µs scans overrun and only the others are sampled).
 """
 
 from __future__ import annotations

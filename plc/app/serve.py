@@ -259,9 +259,9 @@ class ServeApp:
                 continue
             log.error("the line-server process (pid %d) ended with status %s: starting it again",
                       proc.pid, proc.returncode)
-            self.line_restarts += 1
             try:
                 self._spawn_line(restart=True)
+                self.line_restarts += 1  # counted once the new one is listening
             except ServeError as exc:
                 log.error("the line servers could not be started again: %s (retrying)", exc)
 

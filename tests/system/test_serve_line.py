@@ -527,3 +527,28 @@ def test_serve_under_one_and_a_half_times_its_file_limit_in_idle_connections(tmp
         _, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 0, err[-2000:]
     assert len(err) < 200_000  # logged per interval, not per connection
+
+
+def test_a_dead_line_server_process_holds_the_cycle_and_is_started_again(serving) -> None:
+    app = serving(port=0)
+    line = Line(app.address)
+    try:
+        line.command(Command.RESET)
+        line.wait_state(State.IDLE)
+        line.command(Command.START)
+        line.wait_state(State.EXECUTE)
+        first = app.line_process
+        assert first is not None
+        first.kill()  # the line-server process dies on its own (serve's own child, by its pid)
+        first.wait(WAIT_S)
+    finally:
+        line.close()
+    wait_for(lambda: app.line_restarts == 1, WAIT_S, "the line servers started again")
+    line = Line(app.address)  # a new port: the line reconnects
+    try:
+        st = line.wait_state(State.HELD)
+        assert st.fault == 12  # held while nobody could reach the cell
+        line.command(Command.UNHOLD)
+        assert line.wait_state(State.COMPLETE).cycles_done == 1
+    finally:
+        line.close()

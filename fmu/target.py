@@ -1,13 +1,18 @@
 """The FMU target: the plant FMU instantiated once through fmpy and stepped one scan per advance().
 
-Hot path (every scan): one raw fmi2SetReal/Integer/Boolean call each with preallocated arrays, one
-fmi2DoStep, one fmi2GetReal/Integer/Boolean each. fmpy's convenience wrappers allocate per call.
+Hot path (every scan): one raw fmi2SetReal call with preallocated arrays (fmi2SetInteger and
+fmi2SetBoolean only in the scans where a mode or a coil changes), one fmi2DoStep, one
+fmi2GetReal/Integer/Boolean each. fmpy's convenience wrappers allocate per call. The fetched values
+are unpacked once per step into plain tuples (one struct call each: indexing a ctypes array costs
+≈ 40 ns per element), and the images are built with tuple.__new__ (a NamedTuple's own __new__ is a
+Python function: twice the cost).
 """
 
 from __future__ import annotations
 
 import ctypes
 import shutil
+import struct
 import tempfile
 from ctypes import c_double, c_int, c_uint, c_void_p
 from pathlib import Path
@@ -34,6 +39,13 @@ TRUTH_BOOL = ("truth.contact_ground", "truth.contact_box")
 _OUT_REAL = _OUT_REAL_MEAS + TRUTH_REAL
 _OUT_INT = ("camera.frame",)
 _OUT_BOOL = (*(f"{m}.brake_engaged" for m in MOTORS), *TRUTH_BOOL, *(f"{m}.drive_fault" for m in MOTORS))
+
+
+_N_MEAS = len(_OUT_REAL_MEAS)
+_UNPACK_REAL = struct.Struct(f"={len(_OUT_REAL)}d").unpack_from
+_UNPACK_BOOL = struct.Struct(f"={len(_OUT_BOOL)}i").unpack_from
+_PACK_IN_REAL = struct.Struct(f"={len(_IN_REAL)}d").pack_into
+_new = tuple.__new__
 
 
 def _vrs(names: tuple[str, ...]) -> ctypes.Array[c_uint]:
@@ -95,16 +107,29 @@ class FmuTarget(Target):
             fn.restype = c_int
         dll.fmi2DoStep.argtypes = [c_void_p, c_double, c_double, c_int]
         dll.fmi2DoStep.restype = c_int
-        self._set_real, self._get_real = dll.fmi2SetReal, dll.fmi2GetReal
-        self._set_int, self._get_int = dll.fmi2SetInteger, dll.fmi2GetInteger
-        self._set_bool, self._get_bool = dll.fmi2SetBoolean, dll.fmi2GetBoolean
-        self._do_step = dll.fmi2DoStep
+
+        # The scan's calls go through function pointers of their own without argtypes, every argument
+        # already a ctypes object of the right type (the component a c_void_p, the arrays by
+        # reference, sizes and times as preallocated c_size_t/c_double): argtypes conversion costs
+        # as much as the call itself. fmpy's wrappers keep using the dll's own (typed) functions.
+        def raw(fname: str):
+            return dll._FuncPtr(ctypes.cast(getattr(dll, fname), c_void_p).value)
+
+        self._set_real, self._get_real = raw("fmi2SetReal"), raw("fmi2GetReal")
+        self._set_int, self._get_int = raw("fmi2SetInteger"), raw("fmi2GetInteger")
+        self._set_bool, self._get_bool = raw("fmi2SetBoolean"), raw("fmi2GetBoolean")
+        self._do_step = raw("fmi2DoStep")
+        self._t_step, self._dt_step = c_double(0.0), c_double(self.period_s)
+        self._true = c_int(1)
         self._vr_in_real, self._in_real = _vrs(_IN_REAL), (c_double * len(_IN_REAL))()
         self._vr_in_int, self._in_int = _vrs(_IN_INT), (c_int * len(_IN_INT))()
         self._vr_in_bool, self._in_bool = _vrs(_IN_BOOL), (c_int * len(_IN_BOOL))()
         self._vr_out_real, self._out_real = _vrs(_OUT_REAL), (c_double * len(_OUT_REAL))()
         self._vr_out_int, self._out_int = _vrs(_OUT_INT), (c_int * len(_OUT_INT))()
         self._vr_out_bool, self._out_bool = _vrs(_OUT_BOOL), (c_int * len(_OUT_BOOL))()
+        n = ctypes.c_size_t
+        self._n_in_real, self._n_in_int, self._n_in_bool = n(len(_IN_REAL)), n(len(_IN_INT)), n(len(_IN_BOOL))
+        self._n_out_real, self._n_out_int, self._n_out_bool = n(len(_OUT_REAL)), n(len(_OUT_INT)), n(len(_OUT_BOOL))
 
     def _initialise(self, s: FMU2Slave) -> None:
         s.setupExperiment(startTime=0.0)
@@ -153,14 +178,17 @@ class FmuTarget(Target):
     # -- the scan ----------------------------------------------------------------------------
     def _fetch(self) -> None:
         comp = self._comp
-        if (self._get_real(comp, self._vr_out_real, len(_OUT_REAL), self._out_real)
-                or self._get_int(comp, self._vr_out_int, 1, self._out_int)
-                or self._get_bool(comp, self._vr_out_bool, len(_OUT_BOOL), self._out_bool)):
+        if (self._get_real(comp, self._vr_out_real, self._n_out_real, self._out_real)
+                or self._get_int(comp, self._vr_out_int, self._n_out_int, self._out_int)
+                or self._get_bool(comp, self._vr_out_bool, self._n_out_bool, self._out_bool)):
             raise TargetError(f"plant FMU get failed: {self._last_log}", FaultCode.PLANT)
+        self._r = _UNPACK_REAL(self._out_real)
+        self._b = _UNPACK_BOOL(self._out_bool)
+        self._truth = self._r[_N_MEAS:] + self._b[3:5]
 
     def read(self) -> InputImage:
-        r = self._out_real
-        b = self._out_bool
+        r = self._r
+        b0, b1, b2, _, _, b5, b6, b7 = self._b
         t = self._k * self.period_s
         frame = self._out_int[0]
         if frame != self._cam_frame:
@@ -168,32 +196,33 @@ class FmuTarget(Target):
                 self._frames += frame - self._cam_frame
             self._cam_frame = frame
             self._cam_t = t
-        return InputImage(
+        new = _new
+        return new(InputImage, (
             t,
             # power as the drive reports what it draws: bus voltage × bus current
-            MotorFeedback(r[0], r[1], r[2], r[3], r[4] * r[5], bool(b[0]), 0.0, bool(b[5])),
-            MotorFeedback(r[6], r[7], r[8], r[9], r[10] * r[11], bool(b[1]), 0.0, bool(b[6])),
-            MotorFeedback(r[12], r[13], r[14], r[15], r[16] * r[17], bool(b[2]), 0.0, bool(b[7])),
-            r[18], r[19], frame, t - self._cam_t,
-        )
+            new(MotorFeedback, (r[0], r[1], r[2], r[3], r[4] * r[5], b0 != 0, 0.0, b5 != 0)),
+            new(MotorFeedback, (r[6], r[7], r[8], r[9], r[10] * r[11], b1 != 0, 0.0, b6 != 0)),
+            new(MotorFeedback, (r[12], r[13], r[14], r[15], r[16] * r[17], b2 != 0, 0.0, b7 != 0)),
+            r[18], r[19], frame, t - self._cam_t, 0,
+        ))
 
     def write(self, out: OutputImage) -> None:
-        t, l, rt = out.top, out.left, out.right
-        ir, ii, ib = self._in_real, self._in_int, self._in_bool
-        ir[0], ir[1], ir[2], ir[3], ir[4], ir[5] = (t.current_set_A, t.speed_set_rad_s, l.current_set_A,
-                                                    l.speed_set_rad_s, rt.current_set_A, rt.speed_set_rad_s)
+        t, l, rt = out
+        _PACK_IN_REAL(self._in_real, 0, t[1], t[2], l[1], l[2], rt[1], rt[2])
         comp = self._comp
-        failed = self._set_real(comp, self._vr_in_real, 6, ir)
+        failed = self._set_real(comp, self._vr_in_real, self._n_in_real, self._in_real)
         # modes and coils change a few times per cycle: set them only when they do (2 ctypes calls saved)
-        modes = (t.mode, l.mode, rt.mode)
+        modes = (t[0], l[0], rt[0])
         if modes != self._last_modes:
+            ii = self._in_int
             ii[0], ii[1], ii[2] = modes
-            failed = failed or self._set_int(comp, self._vr_in_int, 3, ii)
+            failed = failed or self._set_int(comp, self._vr_in_int, self._n_in_int, ii)
             self._last_modes = modes
-        coils = (t.brake_coil, l.brake_coil, rt.brake_coil)
+        coils = (t[3], l[3], rt[3])
         if coils != self._last_coils:
+            ib = self._in_bool
             ib[0], ib[1], ib[2] = coils
-            failed = failed or self._set_bool(comp, self._vr_in_bool, 3, ib)
+            failed = failed or self._set_bool(comp, self._vr_in_bool, self._n_in_bool, ib)
             self._last_coils = coils
         if failed:
             self._last_modes = self._last_coils = None
@@ -201,7 +230,10 @@ class FmuTarget(Target):
 
     def advance(self, period_s: float) -> None:
         t0 = self._k * period_s
-        status = self._do_step(self._comp, t0, period_s, 1)
+        self._t_step.value = t0
+        if period_s != self._dt_step.value:
+            self._dt_step.value = period_s
+        status = self._do_step(self._comp, self._t_step, self._dt_step, self._true)
         if status:
             raise TargetError(f"plant FMU step at t={t0:.4f} s failed (status {status}): {self._last_log}",
                               FaultCode.PLANT)
@@ -212,16 +244,14 @@ class FmuTarget(Target):
     def bus(self) -> tuple[float, float, float, float, float, float]:
         """Each drive's DC bus (voltage, current) from the last step, top/left/right: what the
         virtual cell's device emulators report as the drives' own telemetry."""
-        r = self._out_real
+        r = self._r
         return (r[4], r[5], r[10], r[11], r[16], r[17])
 
     def truth_names(self) -> tuple[str, ...]:
         return TRUTH_REAL + TRUTH_BOOL
 
     def truth_row(self) -> tuple:
-        r, b = self._out_real, self._out_bool
-        n0 = len(_OUT_REAL_MEAS)
-        return (*r[n0:], b[3], b[4])
+        return self._truth  # made by _fetch(): one tuple per step, not per call
 
     def truth(self) -> dict[str, float]:
         return dict(zip(self.truth_names(), self.truth_row(), strict=True))

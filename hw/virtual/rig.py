@@ -52,10 +52,10 @@ from hw.virtual.ads_emulator import AdsServer, TwinCatEmulator
 from hw.virtual.ams_server import AmsServer
 from hw.virtual.camera_emulator import CameraEmulator
 from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
-from hw.virtual.shm import SeqlockBlock
 from hw.virtual.vesc_emulator import VescEmulator
 from plc.config.schema import CellConfig, CellIo
 from plc.core.images import MOTORS, MotorCommand, OutputImage
+from plc.core.shm import SeqlockBlock
 from plc.core.stats import percentile_us
 
 TRUTH_NAMES = TRUTH_REAL + TRUTH_BOOL
@@ -107,7 +107,7 @@ class VirtualCell:
         # build (or check) the FMU here, once: two processes must never race to rebuild it
         fmu_path = self._fmu_path
         self.driver_bus = LoopbackCanBus(channel=self.io.vesc.channel)
-        self._block = SeqlockBlock(_N_HEAD + len(TRUTH_NAMES))
+        self._block = SeqlockBlock(_N_HEAD + len(TRUTH_NAMES), text_bytes=512)
         ctx = mp.get_context("spawn")  # a fresh interpreter: no inherited threads, locks or FMU state
         parent, child = ctx.Pipe()
         self._conn = parent
@@ -226,7 +226,7 @@ def _plant_main(conn: Connection, cfg: CellConfig, io: CellIo, camera_destinatio
     """Entry point of the plant process (spawned; module-level so that it can be imported there)."""
     _tune_process()
     side: PlantSide | None = None
-    block = SeqlockBlock(_N_HEAD + len(TRUTH_NAMES), name=block_name)
+    block = SeqlockBlock(_N_HEAD + len(TRUTH_NAMES), name=block_name, text_bytes=512)
     try:
         try:
             side = PlantSide(cfg, io, camera_destination, Path(fmu_path), ads_backend, block)

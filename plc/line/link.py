@@ -29,9 +29,9 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
 
+from plc.core.shm import Ring, SeqlockBlock
 from plc.line.packml import Command
 from plc.line.registers import CONTROLLERS
-from plc.line.shm import Ring, SeqlockBlock
 
 
 class ST:

@@ -22,12 +22,12 @@ from hw.ads.driver import AdsLost, TwinCatAds
 from hw.virtual.ads_emulator import TwinCatEmulator
 from hw.virtual.ams_server import ADS_TCP_PORT, AmsServer
 from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
-from hw.virtual.shm import SeqlockBlock
 from hw.virtual.target import VirtualCellTarget, virtual_io
 from plc.app.plant import default_fmu
 from plc.config.schema import load_config
 from plc.core.faults import FaultCode
 from plc.core.images import DriveMode, MotorCommand, OutputImage
+from plc.core.shm import SeqlockBlock
 
 TOP_UP = MotorCommand(DriveMode.VELOCITY, speed_set_rad_s=150.0, brake_coil=True)  # ≈ 0.09 m/s cable
 SIDE_TAUT = MotorCommand(DriveMode.CURRENT, current_set_A=0.5, brake_coil=True)

@@ -1,8 +1,8 @@
-"""Shared-memory primitives for the scan ↔ line-server exchange: a seqlock'd block of doubles and a
-single-producer single-consumer ring of fixed-size records.
+"""Shared-memory primitives between processes: a seqlock'd block of doubles and a single-producer
+single-consumer ring of fixed-size records — the scan ↔ line-server exchange (plc/line/link.py) and
+the virtual cell's plant block (hw/virtual/rig.py) alike.
 
-The same idea as the virtual cell's plant block (hw/virtual/shm.py; plc.line may not import hw):
-one writer, readers that never block it, no system call, no pickling. On the platforms we run on
+One writer, readers that never block it, no system call, no pickling. On the platforms we run on
 (x86-64, aarch64 with CPython's memoryview stores, which are plain aligned stores of whole words)
 an aligned 8-byte counter is never torn, which is all the two structures rely on:
 
@@ -70,6 +70,9 @@ class SeqlockBlock:
         return self.shm.name
 
     def write(self, values: Sequence[float]) -> None:
+        """Writer only. `values`: a sequence of exactly n floats."""
+        if len(values) != self.n:
+            raise ValueError(f"seqlock block holds {self.n} values, got {len(values)}")
         seq = self._seq
         s = seq[0] + 1
         seq[0] = s  # odd: a write is in progress

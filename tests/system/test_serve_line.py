@@ -448,7 +448,9 @@ def _serve_cli(*args: str) -> subprocess.CompletedProcess:
 @pytest.mark.parametrize("state_dir", ["/proc/cablecell-state", "/dev/null/x"])
 def test_an_unwritable_state_dir_is_exit_2_in_one_line(state_dir: str) -> None:
     r = _serve_cli("--state-dir", state_dir)
-    assert r.returncode == 2 and "not writable" in r.stderr, r.stderr
+    # refused while the arguments are parsed (the output-directory check every verb shares), before
+    # anything starts; the line names the option and the place
+    assert r.returncode == 2 and "--state-dir" in r.stderr and state_dir.split("/")[1] in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_OK
-from plc.config.schema import CellConfig, ConfigError, load_config, load_config_from_tree
+from plc.config.schema import CellConfig, ConfigError, load_config_from_tree
 
 
 def run_summary(cfg: CellConfig, controller: str, ptp_total_s: float | None) -> dict:
@@ -21,6 +21,7 @@ def run_summary(cfg: CellConfig, controller: str, ptp_total_s: float | None) -> 
 
 
 def optimize_command(args: argparse.Namespace) -> int:
+    from plc.app.configure import config_from_args
     from plc.app.study import executor_from_args
     from plc.studies import optimize as opt
     from plc.studies.executors import ExecutorError
@@ -28,10 +29,8 @@ def optimize_command(args: argparse.Namespace) -> int:
     if args.trials < 1:
         print("cablecell: optimize: --trials must be at least 1", file=sys.stderr)
         return EXIT_CONFIG
-    try:
-        base = load_config(args.config, args.overrides)
-    except ConfigError as exc:
-        print(f"cablecell: config error: {exc}", file=sys.stderr)
+    base = config_from_args(args)  # one line naming the key on a bad config
+    if base is None:
         return EXIT_CONFIG
     try:
         space = opt.load_space(args.controller, base, Path(args.space) if args.space else opt.SPACE_FILE)

@@ -150,7 +150,7 @@ def executor_from_args(args: argparse.Namespace) -> Executor:
 
 # -- cablecell sweep ----------------------------------------------------------------------------------
 def sweep_command(args: argparse.Namespace, run_cycle: RunCycle) -> int:
-    from plc.config.schema import load_config
+    from plc.app.configure import config_from_args
     from plc.studies.outputs import write_outputs
     from plc.studies.sweep import ProgressLine, parse_axes, run_sweep
 
@@ -159,10 +159,8 @@ def sweep_command(args: argparse.Namespace, run_cycle: RunCycle) -> int:
     except SweepError as exc:
         print(f"cablecell: sweep: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    try:
-        base = load_config(args.config, args.overrides)
-    except ConfigError as exc:
-        print(f"cablecell: config error: {exc}", file=sys.stderr)
+    base = config_from_args(args)  # one line naming the key on a bad config
+    if base is None:
         return EXIT_CONFIG
     out: Path = args.out
     runs_dir = str((out / "runs").resolve()) if args.keep_runs else None

@@ -12,8 +12,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from plc.app.configure import config_from_args
 from plc.app.exits import EXIT_CONFIG
-from plc.config.schema import CellConfig, ConfigError, load_config
+from plc.config.schema import CellConfig
 
 EXIT_CODES = ("exit status: 0 completed, 1 not completed or the target unreachable, 2 bad config or arguments or an "
               "infeasible task (cablecell check; nothing moved), 3 fault")
@@ -151,15 +152,6 @@ def can_log_path(text: str) -> Path:
 
 
 # -- steps -------------------------------------------------------------------------------------------
-def config_from_args(args: argparse.Namespace) -> CellConfig | None:
-    """The validated config, or None after one line on stderr naming the key."""
-    try:
-        return load_config(args.config, args.overrides)
-    except ConfigError as exc:
-        print(f"cablecell: config error: {exc}", file=sys.stderr)
-        return None
-
-
 def config_or_exit(args: argparse.Namespace) -> CellConfig | int:
     cfg = config_from_args(args)
     return EXIT_CONFIG if cfg is None else cfg

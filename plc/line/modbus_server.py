@@ -65,6 +65,7 @@ from plc.line.registers import (
     m_to_01mm,
     word_to_int16,
 )
+from plc.line.threaded import ThreadedServer
 
 log = logging.getLogger(__name__)
 
@@ -173,10 +174,16 @@ class _LocalHooks(Hooks):
             self.hb_changed_at = time.monotonic()
 
 
-class LineServer:
+class LineServer(ThreadedServer):
     """Modbus TCP server of the line interface. `start()`, then (in process) `exchange()` once per
     scan, `stop()` at the end. `host`/`port` override cfg.line (port 0 picks a free port; `address`
     then tells which)."""
+
+    error = LineServerError
+    kind = "Modbus"
+    thread_name = "line-modbus"
+    start_timeout_s = _START_TIMEOUT_S
+    stop_timeout_s = _STOP_TIMEOUT_S
 
     def __init__(self, cfg: CellConfig, *, host: str | None = None, port: int | None = None,
                  hooks: Hooks | None = None, access: Access | None = None) -> None:
@@ -200,62 +207,15 @@ class LineServer:
         self._refused_logged_at = 0.0
         self._connections: set[_Connection] = set()
 
-        self._thread: threading.Thread | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop_event: asyncio.Event | None = None
-        self._ready = threading.Event()
-        self._start_error: BaseException | None = None
-        self._address: tuple[str, int] | None = None
+        self._init_thread()
 
-    # -- lifecycle ------------------------------------------------------------------------------
-    def start(self) -> None:
-        if self._thread is not None:
-            raise LineServerError("already started")
-        self._ready.clear()
-        self._start_error = None
-        self._address = None
+    # -- lifecycle (ThreadedServer: start, stop, address, running) ---------------------------------
+    def _before_start(self) -> None:
         # The line PLC gets a full heartbeat_timeout_s from now before the cell calls it stale.
         self.hooks.holding_changed(self._hr, True)
-        self._thread = threading.Thread(target=self._run, name="line-modbus", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(_START_TIMEOUT_S):
-            raise LineServerError("Modbus server did not start in time")
-        if self._start_error is not None:
-            self._thread.join(_STOP_TIMEOUT_S)
-            self._thread = None
-            raise LineServerError(
-                f"cannot serve Modbus on {self._host}:{self._port_req}: {self._start_error}"
-            ) from self._start_error
 
-    def stop(self) -> None:
-        """Close the listener and every client connection, end the thread; the port is free after."""
-        thread, loop, ev = self._thread, self._loop, self._stop_event
-        if thread is None:
-            return
-        if loop is not None and ev is not None and thread.is_alive():
-            loop.call_soon_threadsafe(ev.set)
-        thread.join(_STOP_TIMEOUT_S)
-        if thread.is_alive():
-            raise LineServerError("Modbus server thread did not stop")
-        self._thread = None
-
-    def __enter__(self) -> LineServer:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound (host, port) once started."""
-        if self._address is None:
-            raise LineServerError("not started")
-        return self._address
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+    def _where(self) -> str:
+        return f"{self._host}:{self._port_req}"
 
     def stats(self) -> ServerStats:
         with self._lock:

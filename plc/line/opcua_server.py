@@ -84,6 +84,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 from plc.line.packml import Command, State
 from plc.line.registers import CellStatus
 from plc.line.status import CYCLE_STATES, LineStatus, as_line_status
+from plc.line.threaded import ThreadedServer
 
 log = logging.getLogger(__name__)
 
@@ -399,9 +400,15 @@ def node_id_text(path: str) -> str:
 
 
 # -- the server -----------------------------------------------------------------------------------
-class OpcUaServer:
+class OpcUaServer(ThreadedServer):
     """OPC UA server of the line interface. `start()` (returns once listening), `stop()` at the end.
     The callables and callbacks run on the server's thread and must not block."""
+
+    error = OpcUaServerError
+    kind = "OPC UA"
+    thread_name = "line-opcua"
+    start_timeout_s = _START_TIMEOUT_S
+    stop_timeout_s = _STOP_TIMEOUT_S
 
     def __init__(self, config: OpcUaConfig, status: StatusSource, submit: Submit, *,
                  on_cycle_session_lost: Callable[[SessionInfo], None] | None = None) -> None:
@@ -416,15 +423,10 @@ class OpcUaServer:
         self._cycle_session: SessionInfo | None = None  # guarded by _lock
         self._accepted = self._refused = self._denied = self._polls = 0
 
-        self._thread: threading.Thread | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop_event: asyncio.Event | None = None
+        self._init_thread()
         self._poll_now: asyncio.Event | None = None
         self._server: Server | None = None
-        self._ready = threading.Event()
         self._stopping = False
-        self._start_error: BaseException | None = None
-        self._address: tuple[str, int] | None = None
         self._ns: int | None = None
         self._nodes: dict[str, ua.NodeId] = {}
         self._count_type: type | None = None
@@ -432,50 +434,12 @@ class OpcUaServer:
         self.certificate_generated = False
         self.security_policies: tuple[str, ...] = ()
 
-    # -- lifecycle ------------------------------------------------------------------------------
-    def start(self) -> None:
-        if self._thread is not None:
-            raise OpcUaServerError("already started")
-        self._ready.clear()
+    # -- lifecycle (ThreadedServer: start, stop, address, running) ---------------------------------
+    def _before_start(self) -> None:
         self._stopping = False
-        self._start_error = None
-        self._address = None
-        self._thread = threading.Thread(target=self._run, name="line-opcua", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(_START_TIMEOUT_S):
-            raise OpcUaServerError("OPC UA server did not start in time")
-        if self._start_error is not None:
-            self._thread.join(_STOP_TIMEOUT_S)
-            self._thread = None
-            raise OpcUaServerError(
-                f"cannot serve OPC UA on {self.config.endpoint}: {self._start_error}"
-            ) from self._start_error
 
-    def stop(self) -> None:
-        """Close every session and the listener, end the thread; the port is free after."""
-        thread, loop, ev = self._thread, self._loop, self._stop_event
-        if thread is None:
-            return
-        if loop is not None and ev is not None and thread.is_alive():
-            loop.call_soon_threadsafe(ev.set)
-        thread.join(_STOP_TIMEOUT_S)
-        if thread.is_alive():
-            raise OpcUaServerError("OPC UA server thread did not stop")
-        self._thread = None
-
-    def __enter__(self) -> OpcUaServer:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound (host, port) once started."""
-        if self._address is None:
-            raise OpcUaServerError("not started")
-        return self._address
+    def _where(self) -> str:
+        return self.config.endpoint
 
     @property
     def endpoint_url(self) -> str:
@@ -494,10 +458,6 @@ class OpcUaServer:
     @property
     def application_uri(self) -> str:
         return self._application_uri
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     def stats(self) -> OpcUaStats:
         with self._lock:

@@ -60,6 +60,7 @@ from plc.line.packml import Command, PackML, State
 from plc.line.persistence import LineState
 from plc.line.planning import CyclePlan, CyclePlanner
 from plc.line.record import ProductionRecord, RecordError, Totals
+from plc.line.status import CYCLE_STATES
 from plc.program.frame import Program
 from plc.program.fsm import TaskState
 from plc.record.energy import EnergyMeter
@@ -76,8 +77,6 @@ SETTLE_S = 1.0  # cell time an acting state may wait for the brakes before it is
 TRACE_MAX_ROWS = 300_000  # a cycle's trace in memory (5 min of 1 ms scans; a longer hold is cut off)
 # Pendulum phases of the swing method: gravity drives the box; a hold waits for their end.
 BALLISTIC = frozenset({TaskState.SWING, TaskState.SLIDE})
-# States in which a cycle is in progress (an Abort here is an operator/line e-stop, fault 1).
-CYCLE_STATES = frozenset({State.STARTING, State.EXECUTE, State.HOLDING, State.HELD, State.UNHOLDING})
 # States in which drives may be enabled: a watchdog trip here can let the load move unsupervised.
 MOTION_STATES = frozenset({State.EXECUTE, State.HOLDING, State.UNHOLDING, State.STOPPING})
 

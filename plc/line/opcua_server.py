@@ -34,8 +34,11 @@ passwords are optional (`users`); anonymous sessions are allowed unless `allow_a
 Client application certificates are accepted without a trust list (see OpcUaConfig).
 
 Session liveness: the session whose Start (or Unhold) was accepted is the cycle's session
-(`cycle_session`). It is released when the polled state leaves the cycle states (Starting, Execute,
-Holding, Held, Unholding) or by `release_cycle_session()`. If it closes first — CloseSession, the
+(`cycle_session`). It is released when a status read that began after the accept shows a state
+past the cycle (Completing, Complete, Stopping, Stopped, Aborting, Aborted, Clearing) or by
+`release_cycle_session()`: a short cycle may pass through all its states between two polls, and a
+read taken just before the accept still shows Idle, so neither "left the cycle states" nor Idle
+can end it. If it closes first — CloseSession, the
 connection dropped, or idle past `session_timeout_s` (the largest session timeout a client may
 negotiate) — `on_cycle_session_lost(info)` is called once on the server thread, so the owner can
 hold the cell (fault 12, as a stale Modbus heartbeat does). asyncua keeps a session that has
@@ -83,7 +86,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from plc.line.packml import Command, State
 from plc.line.registers import CellStatus
-from plc.line.status import CYCLE_STATES, LineStatus, as_line_status
+from plc.line.status import CYCLE_END_STATES, LineStatus, as_line_status
 from plc.line.threaded import ThreadedServer
 
 log = logging.getLogger(__name__)
@@ -421,6 +424,7 @@ class OpcUaServer(ThreadedServer):
         self._lock = threading.Lock()
         self._sessions: dict[str, SessionInfo] = {}  # guarded by _lock
         self._cycle_session: SessionInfo | None = None  # guarded by _lock
+        self._cycle_read = 0  # the status read count when the cycle's session was set; guarded by _lock
         self._accepted = self._refused = self._denied = self._polls = 0
 
         self._init_thread()
@@ -663,9 +667,11 @@ class OpcUaServer(ThreadedServer):
         assert self._poll_now is not None
         last: LineStatus | CellStatus | None = None
         values: dict[str, Any] = {}
-        prev_state: State | None = None
         failing = False
         while True:
+            with self._lock:
+                self._polls += 1
+                read = self._polls
             try:
                 raw = self._status()
                 snap = as_line_status(raw)
@@ -675,14 +681,13 @@ class OpcUaServer(ThreadedServer):
                 failing = True
             else:
                 failing = False
+                if snap.state in CYCLE_END_STATES:
+                    with self._lock:
+                        if self._cycle_session is not None and read > self._cycle_read:
+                            self._cycle_session = None
                 if raw is not last:
                     last = raw
                     await self._publish(snap, values)
-                    if prev_state in CYCLE_STATES and snap.state not in CYCLE_STATES:
-                        self.release_cycle_session()
-                    prev_state = snap.state
-                with self._lock:
-                    self._polls += 1
             try:
                 await asyncio.wait_for(self._poll_now.wait(), self.config.poll_period_s)
             except TimeoutError:
@@ -753,7 +758,7 @@ class OpcUaServer(ThreadedServer):
         with self._lock:
             self._accepted += 1
             if command in (Command.START, Command.UNHOLD):
-                self._cycle_session = info
+                self._cycle_session, self._cycle_read = info, self._polls
         log.info("OPC UA %s from %s accepted", command.name.title(), info.client)
         if self._poll_now is not None:
             self._poll_now.set()

@@ -24,9 +24,13 @@ UNIT_MODE_PRODUCTION = 1
 UNIT_MODE_MAINTENANCE = 2
 UNIT_MODE_MANUAL = 3
 
-# States in which a cycle is in progress (the same set serve.py calls CYCLE_STATES).
+# States in which a cycle is in progress.
 CYCLE_STATES: frozenset[State] = frozenset(
     {State.STARTING, State.EXECUTE, State.HOLDING, State.HELD, State.UNHOLDING}
+)
+# States a cycle reaches only once it is over (Idle is not one: it is also the state before Start).
+CYCLE_END_STATES: frozenset[State] = frozenset(
+    {State.COMPLETING, State.COMPLETE, State.STOPPING, State.STOPPED, State.ABORTING, State.ABORTED, State.CLEARING}
 )
 
 

@@ -47,7 +47,13 @@ class Estimator:
         # Cable tension from the reel-in current (datasheet constants): kT·I less the rotor's
         # acceleration torque J·α and the Coulomb friction, through the gear and the load-dependent
         # gear friction that the same current overcomes; low-pass filtered over TENSION_FILTER_S.
+        # The filter runs on the signed torque balance and only its output is clipped at zero (a cable
+        # cannot push): clipping each sample would rectify a braking current and the J·α of the
+        # same deceleration when they fall in different scans (a paced scan's jitter), and report a
+        # tension spike that no cable carried.
         self.tension_N = [0.0, 0.0, 0.0]
+        self._tension_signed_N = [0.0, 0.0, 0.0]
+        self._have_current = False  # self.current holds the scan before's currents (the trapezoid's start)
         self.tension_peak_N = [0.0, 0.0, 0.0]  # for the report where no plant truth exists
         self._tension_model = [(mm.torque_constant_Nm_A, mm.inertia_kgm2, mm.friction_coulomb_Nm,
                                 mm.gear_ratio / mm.drum_radius_m / (1.0 + mm.friction_load_ratio))
@@ -76,8 +82,8 @@ class Estimator:
             self._frames.append((img.camera_frame, self.x, self.y))
             if len(self._frames) >= 2:
                 f0, x0, y0 = self._frames[0]
-                dt = (img.camera_frame - f0) * self.frame_period_s
-                self.vx, self.vy = (self.x - x0) / dt, (self.y - y0) / dt
+                window_s = (img.camera_frame - f0) * self.frame_period_s  # not dt: that is the scan's step
+                self.vx, self.vy = (self.x - x0) / window_s, (self.y - y0) / window_s
         self.frame_age_s = img.camera_age_s
         if not self.calibrated and self.frame >= 0:  # homing needs the camera's first frame
             for k in range(3):
@@ -87,13 +93,21 @@ class Estimator:
         c = self.geo.cable_m_per_rad
         a = min(1.0, dt / TENSION_FILTER_S) if late else self._tension_alpha
         step = dt if late else self.period_s
+        # The torque balance over the scan interval: the speed difference gives the mean acceleration
+        # over it, so it is paired with the mean current over it (trapezoid), not the sample at its
+        # end. With a drive's samples a few ms apart, a current step at a speed reversal would
+        # otherwise meet the J·α of an interval that mostly had not seen it (a phantom tension).
+        i_prev = self.current if self._have_current else [fb.current_A for fb in m]
+        self._have_current = True
         for k in range(3):
             fb = m[k]
             self.length[k] = self.length0[k] - c[k] * (fb.angle_rad - self.angle0[k])
             kt, inertia, c0, per_nm = self._tension_model[k]
             accel = (fb.speed_rad_s - self.speed[k]) / step
-            raw = max(0.0, kt * fb.current_A - inertia * accel - c0) * per_nm
-            tk = self.tension_N[k] + (raw - self.tension_N[k]) * a
+            raw = (kt * 0.5 * (fb.current_A + i_prev[k]) - inertia * accel - c0) * per_nm
+            signed = self._tension_signed_N[k] + (raw - self._tension_signed_N[k]) * a
+            self._tension_signed_N[k] = signed
+            tk = signed if signed > 0.0 else 0.0
             self.tension_N[k] = tk
             if tk > self.tension_peak_N[k]:
                 self.tension_peak_N[k] = tk

@@ -128,3 +128,54 @@ def test_the_paper_ptp_lifts_like_the_swing_then_tracks_every_cable(cfg: CellCon
     assert prog.state == TaskState.TRANSPORT
     out = prog.scan(cell.image())
     assert all(m.mode == DriveMode.VELOCITY and m.brake_coil for m in out)
+
+
+def _steady_tension(cfg: CellConfig, cell: SyntheticCell, est: Estimator, scans: int) -> float:
+    for _ in range(scans):
+        cell.step(cfg.scan.period_s)
+        est.update(cell.image())
+    return est.tension_N[TOP]
+
+
+def test_a_late_scan_with_a_new_camera_frame_filters_by_its_own_step(cfg: CellConfig) -> None:
+    """A paced scan may come late just as a camera frame arrives: the tension filter steps by the
+    scan's own late step (3 periods of its 20 ms), not by the camera's velocity window (which once
+    let one late sample through unfiltered and tripped the tension limit on the virtual cell)."""
+    prog = PtpProgram(cfg)
+    cell = SyntheticCell(cfg)
+    est = prog.est
+    cell.brakes[TOP] = False
+    cell.currents[TOP] = 0.3
+    before = _steady_tension(cfg, cell, est, 400)
+    cell.currents[TOP] = 0.6
+    after = _steady_tension(cfg, SyntheticCell(cfg, currents=[0.6, 0.0, 0.0], brakes=[False, True, True]),
+                            PtpProgram(cfg).est, 400)
+    assert after > before + 50.0
+    cell.step(3 * cfg.scan.period_s)  # late, with a new frame
+    est.update(cell.image())
+    assert before < est.tension_N[TOP] < before + 0.25 * (after - before)
+
+
+def test_a_deceleration_split_across_drive_samples_is_no_tension(cfg: CellConfig) -> None:
+    """A free drum (slack cable) stopped by its drive: the braking current and the J·α of the same
+    deceleration land in different samples when a drive reports every few scans. The estimate stays
+    near zero instead of rectifying the two into a tension that stays: the signed balance cancels
+    over the next sample, and the trapezoid current halves the one-sample peak."""
+    prog = PtpProgram(cfg)
+    cell = SyntheticCell(cfg)
+    est = prog.est
+    mm = cfg.motors.top
+    cell.brakes[TOP] = False
+    cell.speeds[TOP] = -100.0
+    assert _steady_tension(cfg, cell, est, 100) == 0.0  # no current: no pull
+    # the rotor is stopped in one period by kT·I = J·α (plus friction), reported one sample late
+    period = cfg.scan.period_s
+    current_A = (mm.inertia_kgm2 * 100.0 / period + mm.friction_coulomb_Nm) / mm.torque_constant_Nm_A
+    peak = 0.0
+    for speed, current in ((-100.0, current_A), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)):
+        cell.speeds[TOP], cell.currents[TOP] = speed, current
+        cell.step(period)
+        est.update(cell.image())
+        peak = max(peak, est.tension_N[TOP])
+    assert peak < 0.5 * cfg.limits.tension_max_N, peak
+    assert est.tension_N[TOP] < 1.0  # gone by the next sample, not decaying over the filter's 20 ms

@@ -164,7 +164,8 @@ def run_command(cfg: CellConfig, args) -> int:
     controller = args.controller or cfg.run.controller
     target_kind = args.target or cfg.run.target
     try:
-        injections = parse_injections(args.inject if args.inject is not None else cfg.run.inject, target_kind)
+        injections = parse_injections(args.inject if args.inject is not None else cfg.run.inject, target_kind,
+                                      cfg.task.timeout_s)
     except InjectError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
         return EXIT_CONFIG

@@ -411,7 +411,7 @@ def options_from_args(args: Any, cfg: CellConfig) -> ServeOptions:
     opcua = parse_opcua(args.opcua) if args.opcua else None
     metrics = parse_hostport(args.metrics, "--metrics") if args.metrics else None
     try:
-        injections = tuple(parse_injections(args.inject, args.target))
+        injections = tuple(parse_injections(args.inject, args.target, cfg.task.timeout_s))
     except InjectError as exc:
         raise ServeError(str(exc)) from exc
     return ServeOptions(target=args.target, host=host, port=port, modbus=True if args.modbus else None,

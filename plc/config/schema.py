@@ -10,13 +10,14 @@ install error, not a silent gap.
 from __future__ import annotations
 
 import copy
+import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 DEFAULT_FILES = ("robot.yaml", "task.yaml", "line.yaml", "cell.yaml")
 
@@ -47,8 +48,40 @@ class ConfigError(Exception):
         self.message = message
 
 
+MAX_DURATION_S = 86_400.0  # a `*_s` key above a day is a typo or a probe, never a cell's timing
+
+
+def _takes_number(annotation: Any) -> bool:
+    """Whether a field holds a number (float, int, a tuple of them, or one of them or None)."""
+    if annotation in (float, int):
+        return True
+    args = getattr(annotation, "__args__", ())
+    return bool(args) and bool is not annotation and any(_takes_number(a) for a in args)
+
+
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=False)
+    # allow_inf_nan off: no limit, duration or position may be NaN or infinite
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=False, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _strict_numbers(cls, value: Any, info: ValidationInfo) -> Any:
+        """A boolean is not a number (pydantic would read `true` as 1 kg); a duration is bounded."""
+        name = info.field_name or ""
+        field = cls.model_fields.get(name)
+        if field is None or not _takes_number(field.annotation):
+            return value
+        items = value if isinstance(value, list | tuple) else (value,)
+        if any(isinstance(v, bool) for v in items):
+            raise ValueError(f"a number is needed, not a boolean ({json.dumps(value)})")
+        if name.endswith("_s"):
+            try:  # YAML 1.1 reads 1e308 (no dot) as text, which pydantic then converts
+                seconds = float(value)
+            except (TypeError, ValueError):
+                return value
+            if seconds > MAX_DURATION_S:
+                raise ValueError(f"{seconds:g} s is above {MAX_DURATION_S:g} s (a day)")
+        return value
 
 
 class Geometry(_Frozen):
@@ -500,9 +533,30 @@ def _merge(base: dict, over: dict, path: str = "") -> dict:
     return out
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a mapping key given twice (plain YAML lets the last one win
+    silently: a config's second `timeout_s` would hide its first)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            line = key_node.start_mark.line + 1
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} given twice (lines {seen[key]} and {line})", key_node.start_mark)
+            seen[key] = line
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_yaml(text: str) -> Any:
+    """YAML text as data, safely, with duplicate keys refused (every config-like file goes through this)."""
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def _read_yaml(path: Path) -> dict:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except FileNotFoundError:
         raise ConfigError(str(path), "file not found") from None
     except OSError as exc:  # a directory, no permission, ...
@@ -525,7 +579,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if not all(parts):
         raise ConfigError(key, "empty key segment")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        value = load_yaml(raw) if raw.strip() else None
     except yaml.YAMLError:
         value = raw
     return parts, value
@@ -536,7 +590,8 @@ def _apply_override(tree: dict, parts: list[str], value: Any) -> None:
     for i, part in enumerate(parts[:-1]):
         nxt = node.get(part)
         if not isinstance(nxt, dict):
-            raise ConfigError(".".join(parts[: i + 1]), "unknown key")
+            where = f"'{part}' is not a section of {'.'.join(parts[:i])}" if i else f"no section '{part}'"
+            raise ConfigError(".".join(parts), f"unknown key ({where})")
         node = nxt
     if parts[-1] not in node:
         raise ConfigError(".".join(parts), "unknown key")
@@ -736,7 +791,7 @@ def validate(tree: dict) -> CellConfig:
         inner = ctx.get("error") if isinstance(ctx, dict) else None
         if isinstance(inner, _Keyed):
             raise ConfigError(inner.key, str(inner)) from None
-        msg = err["msg"]
+        msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
         elif err["type"] == "missing":

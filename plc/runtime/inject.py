@@ -68,10 +68,21 @@ def check_injections(injections: list[Injection], target_name: str) -> None:
             raise InjectError(f"--inject {inj.label}: an I/O fault of the virtual or real cell, not of the fmu target")
 
 
-def parse_injections(texts: list[str] | tuple[str, ...], target_name: str) -> list[Injection]:
-    """Every `--inject` of a verb, parsed and checked against the target it will run on."""
+def parse_injections(texts: list[str] | tuple[str, ...], target_name: str,
+                     cycle_s: float | None = None) -> list[Injection]:
+    """Every `--inject` of a verb, parsed and checked against the target it will run on and, given the
+    cycle's time limit (task.timeout_s), against the cycle: an injection must start inside it and a
+    blocked scan may not outlast it (one that never fires, or a scan stopped for a day, says nothing)."""
     injections = [parse_injection(t) for t in texts]
     check_injections(injections, target_name)
+    if cycle_s is not None:
+        for inj in injections:
+            if inj.t_s >= cycle_s:
+                raise InjectError(f"--inject {inj.spec}: at {inj.t_s:g} s, after the cycle's time limit "
+                                  f"(task.timeout_s = {cycle_s:g} s): it would never fire")
+            if inj.kind == "blocked_scan" and (inj.duration_s or 0.0) > cycle_s:
+                raise InjectError(f"--inject {inj.spec}: blocks the scan for {inj.duration_s:g} s, longer than "
+                                  f"the cycle's time limit (task.timeout_s = {cycle_s:g} s)")
     return injections
 
 

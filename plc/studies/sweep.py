@@ -21,7 +21,7 @@ from typing import Any, TextIO
 import yaml
 from pydantic import BaseModel, TypeAdapter, ValidationError
 
-from plc.config.schema import CellConfig
+from plc.config.schema import CellConfig, load_yaml
 from plc.studies.executors import Executor
 
 CONTROLLERS = ("swing", "ptp", "both")
@@ -120,7 +120,7 @@ def parse_list(key: str, raw: str) -> tuple[Any, ...]:
     values = []
     for item in items:
         try:
-            values.append(yaml.safe_load(item))
+            values.append(load_yaml(item))
         except yaml.YAMLError:
             values.append(item)
     return tuple(values)

@@ -98,7 +98,7 @@ def test_config_yaml_records_the_injection_and_reruns_the_fault(tmp_path):
     # the command line still wins over the run: section
     clean = tmp_path / "clean"
     assert _run("--config", str(first / "config.yaml"), "--controller", "swing", "--inject",
-                "camera_dropout@50", "--out", str(clean)) == 0
+                "camera_dropout@25", "--out", str(clean)) == 0  # inside the time limit, after the cycle
 
 
 def test_summary_says_what_produced_the_run(swing):

@@ -64,6 +64,13 @@ BAD_SETS: list[tuple[list[str], str]] = [
     (["cell.vesc.left.direction=0"], "cell.vesc.left"),
     (["plant.step_s=0.01"], "plant.step_s"),
     (["payload.mass=20", "task.timeout_s=-3"], "task.timeout_s"),  # the bad one of several
+    (["payload.mass=true"], "payload.mass"),                     # a boolean is not a mass (not 1 kg)
+    (["geometry.pulley_top_m=[0, true]"], "geometry.pulley_top_m"),  # nor an element of a pair
+    (["payload.mass=.nan"], "payload.mass"),                     # not finite
+    (["task.timeout_s=.inf"], "task.timeout_s"),
+    (["task.timeout_s=1e308"], "task.timeout_s"),                # finite, but no cycle lasts that long
+    (["limits.camera_stale_s=1e308"], "limits.camera_stale_s"),
+    (["no.such.key=1"], "no.such.key"),                          # the full key, not its first part
 ]
 
 # (overlay file text, key the message must name; "{path}" is the overlay's own path)
@@ -76,6 +83,7 @@ BAD_OVERLAYS: list[tuple[str, str]] = [
     ("limits:\n  camera_stale_s: null\n", "limits.camera_stale_s"),
     ("- a\n- b\n", "{path}"),                                    # not a mapping
     ("payload: [unclosed\n", "{path}"),                          # not YAML
+    ("task:\n  timeout_s: 20\n  timeout_s: 30\n", "{path}"),      # a key given twice (not: the last wins)
 ]
 
 
@@ -111,6 +119,24 @@ def test_bad_overlay_file_names_its_key_and_exits_2(tmp_path: Path, capsys: pyte
     out = tmp_path / "run"
     code, err = _run_cli(["run", "--quiet", "--out", str(out), "--config", str(overlay)], capsys)
     _assert_config_error(code, err, key.replace("{path}", str(overlay)), out)
+
+
+def test_a_duplicate_key_is_named_with_its_lines(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    overlay = tmp_path / "dup.yaml"
+    overlay.write_text("payload:\n  mass: 14\ntask:\n  timeout_s: 20\n  timeout_s: 30\n")
+    code, err = _run_cli(["run", "--quiet", "--out", str(tmp_path / "run"), "--config", str(overlay)], capsys)
+    assert code == 2 and "'timeout_s' given twice (lines 4 and 5)" in err, err
+
+
+@pytest.mark.parametrize("spec,says", [("camera_dropout@1000", "never fire"),
+                                       ("blocked_scan@2+100000", "longer than the cycle's time limit")])
+def test_an_injection_outside_the_cycle_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                   spec: str, says: str) -> None:
+    out = tmp_path / "run"
+    code, err = _run_cli(["run", "--quiet", "--out", str(out), "--inject", spec], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and says in lines[0] and "task.timeout_s" in lines[0], lines
+    assert not out.exists()
 
 
 def test_missing_overlay_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -370,7 +396,7 @@ def test_trace_readable_after_sigkill_mid_cycle(tmp_path: Path, blocked: bool) -
     out = tmp_path / "run"
     args = [sys.executable, "-m", "plc", "run", "--quiet", "--out", str(out), "--set", "scan.trace_flush_s=0.05"]
     if blocked:
-        args += ["--inject", "blocked_scan@6.0+60"]  # the scan sleeps 60 s in the swing
+        args += ["--inject", "blocked_scan@6.0+25"]  # the scan sleeps 25 s in the swing (the limit: task.timeout_s)
     else:
         # a 0.1 ms scan: ten times the scans, so the run lasts seconds and cannot end between the
         # first flushed rows and the kill (at 1 ms it is over in ≈ 0.4 s)

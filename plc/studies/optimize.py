@@ -33,7 +33,7 @@ from typing import Any
 
 import yaml
 
-from plc.config.schema import CONFIG_DIR, CellConfig, ConfigError, load_config_from_tree
+from plc.config.schema import CONFIG_DIR, CellConfig, ConfigError, load_config_from_tree, load_yaml
 from plc.control.feasibility import check_task
 from plc.studies.executors import Executor
 from plc.studies.sweep import Point
@@ -81,7 +81,7 @@ def _default(cfg: CellConfig, key: str) -> Any:
 
 def load_space(controller: str, base: CellConfig, path: Path = SPACE_FILE) -> list[Param]:
     try:
-        doc = yaml.safe_load(path.read_text()) or {}
+        doc = load_yaml(path.read_text()) or {}
         entries = doc["optimize"][controller]
     except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise OptimizeError(f"search space {path}: no optimize.{controller} section ({exc})") from None
@@ -133,7 +133,7 @@ def load_scenarios(path: Path, base: CellConfig) -> list[Scenario]:
     """A YAML list of `{name: ..., set: {dotted.key: value}}`; the first is the nominal one (the
     `best_nominal_energy_J`). The controller's assumed mass stays at the base's unless a scenario sets it."""
     try:
-        doc = yaml.safe_load(Path(path).read_text())
+        doc = load_yaml(Path(path).read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise OptimizeError(f"--scenarios {path}: {exc}".splitlines()[0]) from None
     items = doc.get("scenarios") if isinstance(doc, dict) else doc

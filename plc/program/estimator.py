@@ -53,7 +53,6 @@ class Estimator:
         # tension spike that no cable carried.
         self.tension_N = [0.0, 0.0, 0.0]
         self._tension_signed_N = [0.0, 0.0, 0.0]
-        self._have_current = False  # self.current holds the scan before's currents (the trapezoid's start)
         self.tension_peak_N = [0.0, 0.0, 0.0]  # for the report where no plant truth exists
         self._tension_model = [(mm.torque_constant_Nm_A, mm.inertia_kgm2, mm.friction_coulomb_Nm,
                                 mm.gear_ratio / mm.drum_radius_m / (1.0 + mm.friction_load_ratio))
@@ -93,18 +92,12 @@ class Estimator:
         c = self.geo.cable_m_per_rad
         a = min(1.0, dt / TENSION_FILTER_S) if late else self._tension_alpha
         step = dt if late else self.period_s
-        # The torque balance over the scan interval: the speed difference gives the mean acceleration
-        # over it, so it is paired with the mean current over it (trapezoid), not the sample at its
-        # end. With a drive's samples a few ms apart, a current step at a speed reversal would
-        # otherwise meet the J·α of an interval that mostly had not seen it (a phantom tension).
-        i_prev = self.current if self._have_current else [fb.current_A for fb in m]
-        self._have_current = True
         for k in range(3):
             fb = m[k]
             self.length[k] = self.length0[k] - c[k] * (fb.angle_rad - self.angle0[k])
             kt, inertia, c0, per_nm = self._tension_model[k]
             accel = (fb.speed_rad_s - self.speed[k]) / step
-            raw = (kt * 0.5 * (fb.current_A + i_prev[k]) - inertia * accel - c0) * per_nm
+            raw = (kt * fb.current_A - inertia * accel - c0) * per_nm
             signed = self._tension_signed_N[k] + (raw - self._tension_signed_N[k]) * a
             self._tension_signed_N[k] = signed
             tk = signed if signed > 0.0 else 0.0

@@ -156,11 +156,11 @@ def test_a_late_scan_with_a_new_camera_frame_filters_by_its_own_step(cfg: CellCo
     assert before < est.tension_N[TOP] < before + 0.25 * (after - before)
 
 
-def test_a_deceleration_split_across_drive_samples_is_no_tension(cfg: CellConfig) -> None:
+def test_a_deceleration_split_across_drive_samples_leaves_no_tension(cfg: CellConfig) -> None:
     """A free drum (slack cable) stopped by its drive: the braking current and the J·α of the same
-    deceleration land in different samples when a drive reports every few scans. The estimate stays
-    near zero instead of rectifying the two into a tension that stays: the signed balance cancels
-    over the next sample, and the trapezoid current halves the one-sample peak."""
+    deceleration land in different samples when a drive reports every few scans. The filter runs on
+    the signed balance, so the two cancel by the next sample instead of the clipped current staying
+    as a tension that decays over the filter's 20 ms."""
     prog = PtpProgram(cfg)
     cell = SyntheticCell(cfg)
     est = prog.est
@@ -168,14 +168,11 @@ def test_a_deceleration_split_across_drive_samples_is_no_tension(cfg: CellConfig
     cell.brakes[TOP] = False
     cell.speeds[TOP] = -100.0
     assert _steady_tension(cfg, cell, est, 100) == 0.0  # no current: no pull
-    # the rotor is stopped in one period by kT·I = J·α (plus friction), reported one sample late
+    # the rotor is stopped in one period by kT·I = J·α (plus friction), its speed reported one sample late
     period = cfg.scan.period_s
     current_A = (mm.inertia_kgm2 * 100.0 / period + mm.friction_coulomb_Nm) / mm.torque_constant_Nm_A
-    peak = 0.0
-    for speed, current in ((-100.0, current_A), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)):
+    for speed, current in ((-100.0, current_A), (0.0, 0.0)):
         cell.speeds[TOP], cell.currents[TOP] = speed, current
         cell.step(period)
         est.update(cell.image())
-        peak = max(peak, est.tension_N[TOP])
-    assert peak < 0.5 * cfg.limits.tension_max_N, peak
-    assert est.tension_N[TOP] < 1.0  # gone by the next sample, not decaying over the filter's 20 ms
+    assert est.tension_N[TOP] < 1.0

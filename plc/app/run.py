@@ -235,16 +235,18 @@ PTP_BASELINES = {
 
 def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
                  sweep_masses: tuple[float, ...] = (), executor: Executor | None = None,
-                 swing_cfg: CellConfig | None = None, ptp_cfg: CellConfig | None = None) -> dict:
+                 swing_overlay: dict | None = None, ptp_overlay: dict | None = None) -> dict:
     """Swing then PTP (scaled to the swing's task time) on one config; optional payload sweep, on the
-    sweep engine and `executor` (default: in this process). `swing_cfg`/`ptp_cfg`: that method's own
-    config (compare's --swing-config/--ptp-config overlays); the payload sweep stays on `cfg`."""
+    sweep engine and `executor` (default: in this process). `swing_overlay`/`ptp_overlay`: that method's
+    own overlay over `cfg` (compare's --swing-config/--ptp-config), in the main runs and the sweep alike."""
     from plc.app.study import payload_sweep
     from plc.config.schema import load_config_from_tree
     from plc.record.report import write_comparison
 
+    overlays = {m: o for m, o in (("swing", swing_overlay), ("ptp", ptp_overlay)) if o}
+    swing_cfg = load_config_from_tree(cfg, overlays["swing"]) if "swing" in overlays else cfg
+    ptp_cfg = load_config_from_tree(cfg, overlays["ptp"]) if "ptp" in overlays else cfg
     out.mkdir(parents=True, exist_ok=True)
-    swing_cfg, ptp_cfg = swing_cfg or cfg, ptp_cfg or cfg
     swing = run_cycle(swing_cfg, "swing", "fmu", out / "swing", progress=progress)
     t_ptp = ptp_cfg.ptp.total_time_s or swing.summary["task_time_s"]
     ptp = run_cycle(ptp_cfg, "ptp", "fmu", out / "ptp", progress=progress, ptp_total_s=t_ptp)
@@ -256,16 +258,20 @@ def compare_runs(cfg: CellConfig, out: Path, progress: bool = False,
             c = load_config_from_tree(ptp_cfg, {"ptp": {"variant": variant}})
             summary = run_cycle(c, "ptp", "fmu", out / name, progress=progress, ptp_total_s=t_ptp).summary
         baselines[name] = {"variant": variant, "description": description, "summary": summary}
-    sweep = payload_sweep(cfg, sweep_masses, run_cycle, executor, progress) if sweep_masses else []
+    sweep = payload_sweep(cfg, sweep_masses, run_cycle, executor, progress, overlays) if sweep_masses else []
     return write_comparison(out, swing_cfg, swing.summary, ptp.summary, baselines, sweep)
 
 
-def method_config(cfg: CellConfig, path: Path | None) -> CellConfig:
-    """compare's --swing-config/--ptp-config: a YAML overlay applied after --config (and --set) to one
-    method alone; raises ConfigError."""
+def method_overlay(cfg: CellConfig, path: Path | None) -> dict | None:
+    """compare's --swing-config/--ptp-config: a YAML overlay for one method alone, checked against `cfg`
+    (applied after --config and --set); raises ConfigError."""
     from plc.config.schema import _read_yaml, load_config_from_tree
 
-    return cfg if path is None else load_config_from_tree(cfg, _read_yaml(Path(path)))
+    if path is None:
+        return None
+    overlay = _read_yaml(Path(path))
+    load_config_from_tree(cfg, overlay)  # refused here, before anything runs
+    return overlay
 
 
 def compare_command(cfg: CellConfig, args) -> int:
@@ -274,8 +280,8 @@ def compare_command(cfg: CellConfig, args) -> int:
     from plc.studies.executors import ExecutorError
 
     try:
-        swing_cfg = method_config(cfg, getattr(args, "swing_config", None))
-        ptp_cfg = method_config(cfg, getattr(args, "ptp_config", None))
+        swing_overlay = method_overlay(cfg, getattr(args, "swing_config", None))
+        ptp_overlay = method_overlay(cfg, getattr(args, "ptp_config", None))
     except ConfigError as exc:
         print(f"cablecell: config error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -285,7 +291,7 @@ def compare_command(cfg: CellConfig, args) -> int:
     try:
         with executor_from_args(args) as executor:
             c = compare_runs(cfg, out, progress=not args.quiet, sweep_masses=masses, executor=executor,
-                             swing_cfg=swing_cfg, ptp_cfg=ptp_cfg)
+                             swing_overlay=swing_overlay, ptp_overlay=ptp_overlay)
     except ExecutorError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
         return EXIT_FAILED

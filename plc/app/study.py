@@ -103,8 +103,11 @@ def run_point(run_cycle: RunCycle, job: Job) -> list[dict]:
     `infeasible: <reason>`, never an exception."""
     point = job.point
     ctls = point_controllers(job.controller)
+    own = dict(job.method_overlays)
     try:
         cfg = load_config_from_tree(job.base, point.overlay())
+        method_cfg = {m: load_config_from_tree(load_config_from_tree(job.base, own[m]), point.overlay()) if m in own
+                      else cfg for m in ("swing", "ptp")}
     except ConfigError as exc:
         return [refused_row(point, c, f"infeasible: {exc}") for c in ctls]
     runs = Path(job.runs_dir) if job.runs_dir else None
@@ -114,12 +117,13 @@ def run_point(run_cycle: RunCycle, job: Job) -> list[dict]:
 
     rows: list[dict] = []
     swing = None
-    if job.controller in ("swing", "both") or cfg.ptp.total_time_s is None:
-        swing = _run(run_cycle, cfg, "swing", None, run_dir("swing") if "swing" in ctls else None).summary
+    if job.controller in ("swing", "both") or method_cfg["ptp"].ptp.total_time_s is None:
+        swing = _run(run_cycle, method_cfg["swing"], "swing", None,
+                     run_dir("swing") if "swing" in ctls else None).summary
         if "swing" in ctls:
             rows.append(summary_row(point, "swing", swing))
     if "ptp" in ctls:
-        t_ptp = cfg.ptp.total_time_s
+        t_ptp = method_cfg["ptp"].ptp.total_time_s
         if t_ptp is None:
             assert swing is not None
             t_ptp = swing["task_time_s"] if swing["completed"] else None
@@ -128,7 +132,7 @@ def run_point(run_cycle: RunCycle, job: Job) -> list[dict]:
                                                   "cannot scale the PTP baseline"))
         else:
             try:
-                ptp = _run(run_cycle, cfg, "ptp", t_ptp, run_dir("ptp")).summary
+                ptp = _run(run_cycle, method_cfg["ptp"], "ptp", t_ptp, run_dir("ptp")).summary
             except PtpError as exc:
                 rows.append(refused_row(point, "ptp", f"infeasible: {exc}"))
             else:
@@ -216,15 +220,17 @@ def _where(ex: Executor) -> str:
 
 # -- compare's payload sweep ---------------------------------------------------------------------------
 def payload_sweep(cfg: CellConfig, masses: tuple[float, ...], run_cycle: RunCycle, executor: Executor | None = None,
-                  progress: bool = False) -> list[dict]:
+                  progress: bool = False, method_overlays: dict[str, dict] | None = None) -> list[dict]:
     """compare's mass sweep on the sweep engine: each mass runs the swing, then the PTP at that swing's
-    task time; compare's `mass_sweep` entries. Raises ExecutorError when some point could not be run."""
+    task time, each with its own overlay (--swing-config/--ptp-config); compare's `mass_sweep` entries.
+    Raises ExecutorError when some point could not be run."""
     from plc.studies.sweep import Axis, run_sweep
 
     own = executor is None
     executor = executor or SerialExecutor()
     try:
-        result = run_sweep([Axis("payload.mass", tuple(masses))], cfg, "both", point_runner(run_cycle), executor)
+        result = run_sweep([Axis("payload.mass", tuple(masses))], cfg, "both", point_runner(run_cycle), executor,
+                           method_overlays=method_overlays)
     finally:
         if own:
             executor.close()

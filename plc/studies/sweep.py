@@ -77,6 +77,8 @@ class Job:
     base: CellConfig
     controller: str
     runs_dir: str | None = None
+    # one method's own overlay, applied to the base before the point (compare's --swing/--ptp-config)
+    method_overlays: tuple[tuple[str, dict], ...] = ()
 
 
 RunPoint = Callable[[Job], list[dict]]
@@ -270,12 +272,15 @@ def _failed(rows: list[dict]) -> bool:
 
 
 def run_sweep(axes: Sequence[Axis], base: CellConfig, controller: str, run_point: RunPoint, executor: Executor,
-              runs_dir: str | None = None, progress: Callable[[int, int], None] | None = None) -> SweepResult:
-    """Every point on the executor; rows sorted by point index (then swing before PTP)."""
+              runs_dir: str | None = None, progress: Callable[[int, int], None] | None = None,
+              method_overlays: dict[str, dict] | None = None) -> SweepResult:
+    """Every point on the executor; rows sorted by point index (then swing before PTP). `method_overlays`:
+    a method's own overlay over `base`, under each point's values."""
     if controller not in CONTROLLERS:
         raise SweepError("--controller", f"{controller!r} (known: {', '.join(CONTROLLERS)})")
     pts = points(axes)
-    jobs = [Job(p, base, controller, runs_dir) for p in pts]
+    overlays = tuple(sorted((method_overlays or {}).items()))
+    jobs = [Job(p, base, controller, runs_dir, overlays) for p in pts]
     by_index: dict[int, list[dict]] = {}
     errors = failed = 0
     t0 = time.monotonic()

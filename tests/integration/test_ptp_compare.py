@@ -135,3 +135,14 @@ def test_ptp_standalone_run_scales_to_the_swing_time(tmp_path):
     ref = run_cycle(load_config(), "swing").summary
     assert s["controller"] == "ptp" and s["completed"]
     assert s["task_time_s"] == pytest.approx(ref["task_time_s"], rel=0.05)
+
+
+def test_a_method_overlay_applies_to_that_method_alone_in_the_runs_and_the_sweep(comparison, tmp_path):
+    """compare --ptp-config: the PTP's own overlay changes the PTP (headline and mass sweep alike) and
+    not the swing; the sweep's point at the nominal mass is the headline run again."""
+    _, default = comparison
+    c = compare_runs(load_config(), tmp_path, sweep_masses=(14.0,), ptp_overlay={"ptp": {"hover_m": 0.03}})
+    assert c["ptp"]["completed"] and c["ptp_total_J"] != default["ptp_total_J"]
+    assert c["swing_total_J"] == default["swing_total_J"]
+    (point,) = c["mass_sweep"]
+    assert point["ptp_J"] == c["ptp_total_J"] and point["swing_J"] == c["swing_total_J"]

@@ -59,8 +59,16 @@ def optimize_command(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"cablecell: optimize: the PTP cannot run on this config: {exc}", file=sys.stderr)
             return EXIT_FAILED
-    max_t = args.max_task_time if args.max_task_time is not None else (
-        ref["task_time_s"] if ref else float(baseline["task_time_s"]))
+    # the swing's task time. The PTP is planned for that time (ptp_total: the equal-time comparison is its
+    # plan); its final approach settles tens of ms after the plan, by payload and gains, so its limit is
+    # the plan plus PTP_SETTLE_FRACTION
+    if args.max_task_time is not None:
+        max_t = args.max_task_time
+    elif args.controller == "ptp":
+        max_t = float(ptp_total or baseline["task_time_s"]) * (1.0 + opt.PTP_SETTLE_FRACTION)
+    else:
+        assert ref is not None
+        max_t = float(ref["task_time_s"])
     setup = opt.Setup(args.controller, base, space, scenarios, args.objective, float(max_t), ptp_total, baseline,
                       args.seed, args.sampler)
     try:

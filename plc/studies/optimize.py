@@ -40,6 +40,7 @@ from plc.studies.sweep import Point
 
 SPACE_FILE = CONFIG_DIR / "optimize.yaml"
 PLACEMENT_TOL_MM = {"swing": 0.5, "ptp": 2.0}
+PTP_SETTLE_FRACTION = 0.01  # the PTP's default task-time limit: its planned time + 1 % for the final settle
 TASK_TIME_TOL_S = 0.002  # two scans: a task time equal to the limit within the scan's rounding counts
 CURRENT_TOL_A = 1e-6  # a drive at its current limit is within it (it clamps there)
 OBJECTIVES = {"terminal": "total", "supply": "supply_total"}

@@ -80,6 +80,21 @@ def test_a_space_with_no_feasible_point_exits_1(tmp_path, scenarios):
     assert not (out / "best.yaml").exists()
 
 
+def test_a_ptp_study_is_held_to_its_plan_and_its_hand_set_values_count(tmp_path, scenarios):
+    """The PTP is planned for the swing's task time; its limit is that plan + 1 % for the final settle
+    (the unoptimised PTP settles a few scans after the plan, which must not make trial 0 infeasible)."""
+    out = tmp_path / "ptp"
+    assert main(["optimize", "--controller", "ptp", "--trials", "2", "--jobs", "1", "--scenarios", str(scenarios),
+                 "--quiet", "--out", str(out)]) == 0
+    doc = json.loads((out / "optimization.json").read_text())
+    swing_s = run_cycle(load_config()).summary["task_time_s"]
+    assert doc["ptp_total_time_s"] == swing_s
+    assert doc["constraints"]["max_task_time_s"] == pytest.approx(swing_s * 1.01)
+    first = next(csv.DictReader((out / "trials.csv").open()))
+    assert first["trial"] == "0" and first["feasible"] == "True", first["rejected"]
+    assert set(doc["best_params"]) <= {p.key for p in load_space("ptp", load_config())}
+
+
 def test_snap_and_pareto():
     p = Param("k", 0.395, 0.6, 0.005, "")
     assert p.snap(0.4012) == 0.4 and p.snap(0.395) == 0.395

@@ -21,7 +21,8 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--objective", choices=("terminal", "supply"), default="terminal",
                    help="terminal: the headline energy_J.total (default); supply: energy_J.supply_total")
     p.add_argument("--max-task-time", type=float, metavar="S",
-                   help="task-time limit per scenario (default: the unoptimised swing's on the nominal scenario)")
+                   help="task-time limit per scenario (default: the unoptimised swing's on the nominal scenario; "
+                        "for the PTP, planned for that time, the plan + 1 %% for its final settle)")
     p.add_argument("--scenarios", type=Path, metavar="FILE",
                    help="YAML list of {name, set: {key: value}} (default: nominal, payload ±20 %%, x0 ±0.03 m)")
     p.add_argument("--space", metavar="FILE", help="search-space file (default config/optimize.yaml)")

@@ -167,8 +167,9 @@ def _safe_state(program: Program, trace: TraceWriter, t_fault: float, period: fl
     # a failed target gets the safe output image written by the runtime as its last command
     commanded = (bool(rows) or target_failed) and all(r[c] == 0 for r in rows[1 if target_failed else 0:]
                                                        for c in cols)
-    confirmed = all(program.est.brake)
     feedback_lost = program.fault is not None and program.fault.code == FaultCode.ADS_LOST
+    # the last brake states the lost link delivered are no confirmation, whatever they said
+    confirmed = all(program.est.brake) and not feedback_lost
     return commanded and (confirmed or feedback_lost), confirmed
 
 

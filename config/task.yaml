@@ -88,6 +88,8 @@ limits:                       # fault monitors (issue: faults and safety)
   camera_stale_s: 0.050       # [s] no new camera frame for this long
   drive_stale_s: 0.020        # [s] drive telemetry older than this
   tension_max_N: auto         # [N] estimated cable tension limit; auto: cable.break_load_N / cable.safety_factor
+  tension_hold_s: 0.020       # [s] ... for this long (the estimate's own filter time): an overload lasts, while one
+                              #   late drive sample at a speed reversal (a loaded paced scan) is no tension a cable carried
   slack_m: 0.030              # [m] |encoder cable length − camera distance| where tension is needed (the drop's bounces reach 22 mm)
   slack_hold_s: 0.050         # [s] ... for this long
   state_timeout_factor: 3.0   # a state lasting longer than this × its expected duration is a fault

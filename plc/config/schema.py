@@ -285,6 +285,7 @@ class Limits(_Frozen):
     camera_stale_s: Pos
     drive_stale_s: Pos
     tension_max_N: Pos  # `auto`: cable.break_load_N / cable.safety_factor; an explicit value may not exceed that
+    tension_hold_s: NonNeg
     slack_m: Pos
     slack_hold_s: NonNeg
     state_timeout_factor: Annotated[float, Field(gt=1)]

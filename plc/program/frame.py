@@ -104,7 +104,7 @@ class Program(Scanned):
             Monitor(FaultCode.CABLE_SLACK, "cable slack or slipped where tension is needed",
                     lambda e: self.slack_beyond_stretch_m(), ALL_STATES, above=lim.slack_m, hold_s=lim.slack_hold_s),
             Monitor(FaultCode.TENSION_LIMIT, "cable tension estimate above the limit", lambda e: max(e.tension_N),
-                    ALL_STATES, above=lim.tension_max_N),
+                    ALL_STATES, above=lim.tension_max_N, hold_s=lim.tension_hold_s),
         ]
 
     def believe_mass(self, mass_kg: float) -> None:

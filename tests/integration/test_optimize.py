@@ -60,7 +60,8 @@ def test_a_resumed_study_runs_only_the_missing_trials(study, scenarios, capsys):
     assert doc["trials"] == 5
 
 
-@pytest.mark.parametrize("argv", [["--trials", "0"], ["--set", "controller.nope=1"],
+@pytest.mark.parametrize("argv", [["--trials", "0"], ["--set", "controller.nope=1"], ["--max-task-time", "nan"],
+                                  ["--max-task-time", "-1"],
                                   ["--scenarios", "/nonexistent.yaml"], ["--sampler", "random"], ["--jobs", "0"]])
 def test_bad_arguments_exit_2(argv, tmp_path):
     with pytest.raises(SystemExit) as e:

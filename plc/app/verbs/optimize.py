@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from plc.app.verbs import Verb
-from plc.app.verbs.common import add_config_args
+from plc.app.verbs.common import add_config_args, positive_float
 from plc.app.verbs.parallel import add_executor_args
 
 
@@ -20,7 +20,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sampler", choices=("tpe", "cmaes"), default="tpe", help="optuna sampler (default tpe)")
     p.add_argument("--objective", choices=("terminal", "supply"), default="terminal",
                    help="terminal: the headline energy_J.total (default); supply: energy_J.supply_total")
-    p.add_argument("--max-task-time", type=float, metavar="S",
+    p.add_argument("--max-task-time", type=positive_float, metavar="S",
                    help="task-time limit per scenario (default: the unoptimised swing's on the nominal scenario; "
                         "for the PTP, planned for that time, the plan + 1 %% for its final settle)")
     p.add_argument("--scenarios", type=Path, metavar="FILE",

@@ -92,6 +92,11 @@ limits:                       # fault monitors (issue: faults and safety)
                               #   late drive sample at a speed reversal (a loaded paced scan) is no tension a cable carried
   slack_m: 0.030              # [m] |encoder cable length − camera distance| where tension is needed (the drop's bounces reach 22 mm)
   slack_hold_s: 0.050         # [s] ... for this long
+  slip_fraction: 0.30         # a taut cable reeling in an airborne box (brake released) whose fast tension estimate (3 ms)
+                              #   falls below this share of its 20 ms estimate has slipped: it unloaded within a few ms
+  slip_min_tension_N: 30.0    # [N] ... where the 20 ms estimate is at least this (a side cable at a few N says nothing)
+  slip_min_speed_rad_s: 5.0   # [rad/s] ... and its motor reels in at least this fast (a reversal's transient is not a slip)
+  slip_hold_s: 0.005          # [s] ... for this long (a drive sample or two)
   state_timeout_factor: 3.0   # a state lasting longer than this × its expected duration is a fault
 
 run:                          # what `cablecell run` does unless the command line says (a run's config.yaml records it)

@@ -288,6 +288,10 @@ class Limits(_Frozen):
     tension_hold_s: NonNeg
     slack_m: Pos
     slack_hold_s: NonNeg
+    slip_fraction: Annotated[float, Field(gt=0, lt=1)]
+    slip_min_tension_N: Pos
+    slip_min_speed_rad_s: Pos
+    slip_hold_s: NonNeg
     state_timeout_factor: Annotated[float, Field(gt=1)]
 
 

@@ -15,6 +15,8 @@ from plc.core.images import InputImage
 
 VELOCITY_WINDOW_FRAMES = 4  # 27 ms at 150 Hz: 1 mm quantisation → ±0.04 m/s
 TENSION_FILTER_S = 0.02  # current ripple and PI transients average out; a real overload lasts longer
+# the slip monitor's view of the same balance: fast enough to see a cable unload within a few scans
+TENSION_FAST_FILTER_S = 0.003
 
 
 class Estimator:
@@ -53,6 +55,9 @@ class Estimator:
         # tension spike that no cable carried.
         self.tension_N = [0.0, 0.0, 0.0]
         self._tension_signed_N = [0.0, 0.0, 0.0]
+        self.tension_fast_N = [0.0, 0.0, 0.0]  # TENSION_FAST_FILTER_S: a slip unloads the cable at once
+        self._tension_fast_signed_N = [0.0, 0.0, 0.0]
+        self._fast_alpha = min(1.0, self.period_s / TENSION_FAST_FILTER_S)
         self.tension_peak_N = [0.0, 0.0, 0.0]  # for the report where no plant truth exists
         self._tension_model = [(mm.torque_constant_Nm_A, mm.inertia_kgm2, mm.friction_coulomb_Nm,
                                 mm.gear_ratio / mm.drum_radius_m / (1.0 + mm.friction_load_ratio))
@@ -91,6 +96,7 @@ class Estimator:
             self.calibrated = True
         c = self.geo.cable_m_per_rad
         a = min(1.0, dt / TENSION_FILTER_S) if late else self._tension_alpha
+        a_fast = min(1.0, dt / TENSION_FAST_FILTER_S) if late else self._fast_alpha
         step = dt if late else self.period_s
         for k in range(3):
             fb = m[k]
@@ -102,6 +108,9 @@ class Estimator:
             self._tension_signed_N[k] = signed
             tk = signed if signed > 0.0 else 0.0
             self.tension_N[k] = tk
+            fast = self._tension_fast_signed_N[k] + (raw - self._tension_fast_signed_N[k]) * a_fast
+            self._tension_fast_signed_N[k] = fast
+            self.tension_fast_N[k] = fast if fast > 0.0 else 0.0
             if tk > self.tension_peak_N[k]:
                 self.tension_peak_N[k] = tk
             self.speed[k] = fb.speed_rad_s

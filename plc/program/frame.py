@@ -103,6 +103,10 @@ class Program(Scanned):
             # the cable's elastic stretch under its expected tension is no slip: T̂·L/EA is added back
             Monitor(FaultCode.CABLE_SLACK, "cable slack or slipped where tension is needed",
                     lambda e: self.slack_beyond_stretch_m(), ALL_STATES, above=lim.slack_m, hold_s=lim.slack_hold_s),
+            # a slip unloads the cable at once: its tension (from the drive current) collapses while the
+            # drive reels in under load; the encoder/camera mismatch above sees it only once the box fell
+            Monitor(FaultCode.CABLE_SLACK, "cable slipped: tension collapsed while reeling in",
+                    lambda e: self.slip_signal(), ALL_STATES, above=0.5, hold_s=lim.slip_hold_s),
             Monitor(FaultCode.TENSION_LIMIT, "cable tension estimate above the limit", lambda e: max(e.tension_N),
                     ALL_STATES, above=lim.tension_max_N, hold_s=lim.tension_hold_s),
         ]
@@ -149,6 +153,21 @@ class Program(Scanned):
         expected = self.expected_tensions_N(taut)
         return max(abs(e.slack_m(k) + t * self.geo.length(k, e.x, e.y) * self._per_ea)
                    for k, t in zip(taut, expected, strict=True))
+
+    def slip_signal(self) -> float:
+        """1.0 while a taut cable of an airborne box, its brake released and its drive reeling in, has lost
+        its tension suddenly: the fast estimate (3 ms) below limits.slip_fraction of the 20 ms one, which
+        still carries at least limits.slip_min_tension_N. A slip unloads the cable within a few ms; a load
+        shifting between the cables (a side cable slipping, the box moving) changes both estimates alike."""
+        taut = self.taut_cables()
+        if not taut or not self.airborne():
+            return 0.0
+        e, lim = self.est, self.cfg.limits
+        for k in taut:
+            if (e.tension_N[k] >= lim.slip_min_tension_N and not e.brake[k] and e.speed[k] >= lim.slip_min_speed_rad_s
+                    and e.tension_fast_N[k] < lim.slip_fraction * e.tension_N[k]):
+                return 1.0
+        return 0.0
 
     def taut_cables(self) -> tuple[int, ...]:
         """The cables the present state relies on being taut (checked for slack)."""

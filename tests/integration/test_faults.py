@@ -71,8 +71,8 @@ def detection_bound_ms(cfg: CellConfig, kind: str) -> tuple[float, float]:
         return stale_ms - frame_ms - scan_ms, stale_ms + frame_ms + scan_ms
     if kind == "drive_fault":
         return 0.0, 2 * scan_ms
-    if kind == "cable_slack":
-        return cfg.limits.slack_hold_s * 1000, 300.0
+    if kind == "cable_slack":  # the slip monitor's hold (a drive reeling in) or the slack monitor's
+        return cfg.limits.slip_hold_s * 1000, 300.0
     if kind == "state_timeout":  # factor × the state's expected duration + 0.5 s: seconds, by design
         return 0.0, 20_000.0
     raise KeyError(kind)
@@ -192,6 +192,23 @@ def test_fault_detected_safe_held_and_resettable(cfg: CellConfig, target: FmuTar
     assert_safe_state(cfg, r)
     assert 0.0 <= f["box_drop_mm"] <= case.drop_max_mm
     assert_reset_completes(cfg, target)
+
+
+# the box's drop after the detection: ≤ 5 mm for the top; a slipped left cable leaves the top alone holding
+# the box off its vertical, and it swings down the top's arc whatever the brakes do (≈ 17 mm here)
+@pytest.mark.parametrize("spec,drop_max_mm", [("cable_slack:top", 5.0), ("cable_slack:left", 20.0)])
+def test_a_slip_in_the_lift_is_caught_by_the_tension_collapse_within_20_ms(cfg: CellConfig, target: FmuTarget,
+                                                                           clean: RunResult, spec: str,
+                                                                           drop_max_mm: float) -> None:
+    """A cable that slips while its drive reels the box up unloads at once: its fast tension estimate
+    collapses against its 20 ms one, well before the box has fallen the slack monitor's 30 mm."""
+    r = run_injected(cfg, target, [f"{spec}@{mid_state_s(clean.summary, 'lift')}"])
+    f = r.summary["fault"]
+    assert f is not None and f["detected_as"] == "cable_slack" and f["state"] == "lift"
+    # within 20 ms: the slack monitor alone needs 50 ms of 30 mm mismatch (it took 236-247 ms here)
+    assert cfg.limits.slip_hold_s * 1000 <= f["detected_after_ms"] <= 20.0
+    assert 0.0 <= f["box_drop_mm"] <= drop_max_mm
+    assert_safe_state(cfg, r)
 
 
 def test_matrix_covers_every_task_state_and_kind() -> None:

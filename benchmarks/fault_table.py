@@ -18,7 +18,8 @@ from pathlib import Path
 
 from plc.app.plant import fmu_target
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "integration"))
+TESTS = Path(__file__).resolve().parent.parent / "tests"
+sys.path[:0] = [str(TESTS / "integration"), str(TESTS)]  # test_faults and the helpers it imports
 
 from test_faults import FAULT_CASES, TASK_STATES, mid_state_s  # noqa: E402
 

@@ -205,7 +205,7 @@ class ServeApp:
                  self.state_dir, t.cycles_done, self.cell.state.name.title())
         self.ready.set()
 
-    def _line_options(self) -> ServerOptions:
+    def _line_options(self, restart: bool = False) -> ServerOptions:
         opts, link = self.opts, self.link
         assert link is not None
         t = self.record.totals
@@ -219,6 +219,7 @@ class ServeApp:
             log_format=opts.log_format,
             metrics_totals={"cycles_done": t.cycles_done, "energy_total_J": t.energy_total_J,
                             "supply_energy_total_J": t.supply_energy_total_J},
+            restart=restart,
         )
 
     def _spawn_line(self, restart: bool = False) -> None:
@@ -229,7 +230,7 @@ class ServeApp:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
         proc = subprocess.Popen([sys.executable, "-m", "plc.app.line_process"], stdin=subprocess.PIPE, env=env)
         assert proc.stdin is not None
-        proc.stdin.write(self._line_options().to_json().encode())
+        proc.stdin.write(self._line_options(restart).to_json().encode())
         proc.stdin.close()
         self.line_process = proc
         deadline = time.monotonic() + LINE_START_TIMEOUT_S

@@ -58,6 +58,9 @@ class ServerOptions:
     log_file: str | None = None
     log_format: str = "text"
     metrics_totals: dict[str, float] = field(default_factory=dict)
+    # a restart after the previous line-server process died: the line PLC's heartbeat age runs on from
+    # its last change (its outage counts), instead of a fresh heartbeat_timeout_s
+    restart: bool = False
 
     def to_json(self) -> str:
         return json.dumps(self.__dict__)
@@ -234,8 +237,10 @@ class LineServers:
             self.ports["metrics"] = self.metrics.serve(*opts.metrics)[1]
             self.bridge.metrics = self.metrics
         self.bridge.step()
-        # the line PLC gets a full heartbeat_timeout_s from now before the cell calls it stale
-        self.link.heartbeat_changed()
+        # the line PLC gets a full heartbeat_timeout_s from now before the cell calls it stale (at the
+        # first start; after a crash the time it could not reach the cell counts against it)
+        if not self.opts.restart:
+            self.link.heartbeat_changed()
         self.link.set_ready(self.ports)
 
     def run(self) -> None:

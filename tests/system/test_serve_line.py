@@ -16,6 +16,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 import urllib.request
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -120,6 +121,7 @@ class Line:
         self.client = ModbusTcpClient(address[0], port=address[1], timeout=5, retries=0)
         assert self.client.connect()
         self.seq = 0
+        self.beats = 0
         self._hb = ModbusTcpClient(address[0], port=address[1], timeout=5, retries=0)
         assert self._hb.connect()
         self._quit = threading.Event()
@@ -134,6 +136,7 @@ class Line:
                 self._hb.write_register(HR_LINE_HEARTBEAT, n & 0xFFFF, device_id=UNIT)
             except Exception:  # noqa: BLE001 (serve ended)
                 return
+            self.beats = n  # written and answered
 
     def status(self) -> CellStatus:
         rr = self.client.read_input_registers(0, count=IR_COUNT, device_id=UNIT)
@@ -532,7 +535,7 @@ def test_serve_under_one_and_a_half_times_its_file_limit_in_idle_connections(tmp
 
 
 def test_a_dead_line_server_process_holds_the_cycle_and_is_started_again(serving) -> None:
-    app = serving(port=0)
+    app = serving(port=0, pace=1.0)  # real time: the cycle outlasts the line's outage on any machine
     line = Line(app.address)
     try:
         line.command(Command.RESET)
@@ -546,10 +549,14 @@ def test_a_dead_line_server_process_holds_the_cycle_and_is_started_again(serving
     finally:
         line.close()
     wait_for(lambda: app.line_restarts == 1, WAIT_S, "the line servers started again")
+    # the line PLC stays away past its heartbeat timeout (wall clock, as the heartbeat's age), however
+    # fast the restart was: its outage counts from its last beat before the crash
+    time.sleep(1.5 * app.cfg.line.heartbeat_timeout_s)
     line = Line(app.address)  # a new port: the line reconnects
     try:
         st = line.wait_state(State.HELD)
         assert st.fault == 12  # held while nobody could reach the cell
+        wait_for(lambda: line.beats >= 3, WAIT_S, "the line's heartbeat back")  # as a line PLC resumes
         line.command(Command.UNHOLD)
         assert line.wait_state(State.COMPLETE).cycles_done == 1
     finally:

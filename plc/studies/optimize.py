@@ -490,18 +490,22 @@ def _write_report(out: Path, setup: Setup, results: list[TrialResult], best: Tri
     for y in ys:
         cur = min(cur, y) if not math.isnan(y) else cur
         running.append(cur if cur < math.inf else math.nan)
+
+    def finish(fig: Any, ax: Any, xlabel: str, ylabel: str, name: str) -> None:
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        plots.append(name)
+
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(xs, ys, "o", ms=3, label="feasible trial (mean energy)")
     ax.plot(xs, running, "-", label="best so far")
     if doc["baseline_nominal_energy_J"]:
         ax.axhline(doc["baseline_nominal_energy_J"], ls="--", c="grey", label="unoptimised (nominal)")
-    ax.set_xlabel("trial")
-    ax.set_ylabel("energy [J]")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "convergence.png", dpi=100)
-    plt.close(fig)
-    plots.append("convergence.png")
+    finish(fig, ax, "trial", "energy [J]", "convergence.png")
     feas = [(r.task_time_s, r.mean_energy_J, r.number) for r in results
             if r.feasible and r.task_time_s is not None and r.mean_energy_J is not None]
     front = pareto(feas)
@@ -510,13 +514,7 @@ def _write_report(out: Path, setup: Setup, results: list[TrialResult], best: Tri
         ax.plot([p[0] for p in feas], [p[1] for p in feas], "o", ms=3, label="feasible trial")
         fr = sorted(p for p in feas if p[2] in front)
         ax.plot([p[0] for p in fr], [p[1] for p in fr], "r-o", ms=4, label="Pareto front")
-        ax.set_xlabel("nominal task time [s]")
-        ax.set_ylabel("mean energy [J]")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "pareto.png", dpi=100)
-        plt.close(fig)
-        plots.append("pareto.png")
+        finish(fig, ax, "nominal task time [s]", "mean energy [J]", "pareto.png")
     e = "J"
     lines = [f"# cablecell optimize — {setup.controller}", "",
              f"Base config: {doc['base_config']}; objective: {doc['objective_measure']}; sampler {setup.sampler}, "

@@ -35,6 +35,7 @@ from __future__ import annotations
 import asyncio
 import ipaddress
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -42,6 +43,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from pymodbus.constants import ExcCodes
+from pymodbus.exceptions import ModbusIOException
+from pymodbus.framer import FramerSocket
 from pymodbus.pdu import DecodePDU, ExceptionResponse, ModbusPDU
 
 from plc.config.schema import CellConfig
@@ -204,7 +207,7 @@ class LineServer(ThreadedServer):
         self._reads = self._writes = self._exceptions = self._submitted = 0
         self._refused = self._bad_frames = 0
         self._refused_since_log = 0
-        self._refused_logged_at = 0.0
+        self._refused_logged_at = -math.inf  # the first refusal is always logged (monotonic() may be small after boot)
         self._connections: set[_Connection] = set()
 
         self._init_thread()
@@ -409,6 +412,9 @@ class _Connection(asyncio.Protocol):
         self._last_rx = time.monotonic()
         self._idle: asyncio.TimerHandle | None = None
         self._decoder = DecodePDU(True)
+        # responses are encoded by pymodbus's public framer (a PDU's own encoder is renamed between
+        # 3.16 patch releases); our framing layer only splits and orders the requests
+        self._framer = FramerSocket(self._decoder)
         self._context: _Context | None = None
         self._closing = False
         self._denied_logged = False
@@ -496,12 +502,12 @@ class _Connection(asyncio.Protocol):
                 self._paused = False
                 self.transport.resume_reading()
             response = await self._respond(unit, pdu)
+            response.transaction_id, response.dev_id = tid, unit
             if self.transport is not None and not self._closing:
-                self.transport.write(tid.to_bytes(2, "big") + b"\x00\x00"
-                                     + (len(response) + 1).to_bytes(2, "big") + bytes([unit]) + response)
+                self.transport.write(self._framer.buildFrame(response))
 
-    async def _respond(self, unit: int, pdu: bytes) -> bytes:
-        """One request PDU → the response PDU (function code + data)."""
+    async def _respond(self, unit: int, pdu: bytes) -> ModbusPDU:
+        """One request PDU → its response."""
         fc = pdu[0]
         server = self.server
         if unit != server._device_id:
@@ -517,7 +523,10 @@ class _Connection(asyncio.Protocol):
                 self._denied_logged = True
                 log.warning("Modbus write from %s refused: not in line.command_clients (read only)", self.client)
             return _exception(fc, ExcCodes.ILLEGAL_FUNCTION)
-        request = self._decoder.decode(pdu)
+        try:
+            request = self._decoder.decode(pdu)
+        except ModbusIOException:  # 3.16.3 raises where 3.16.1 returned None
+            request = None
         if request is None or isinstance(request, ExceptionResponse):
             server.count_exception()
             return _exception(fc, ExcCodes.ILLEGAL_VALUE)  # a malformed request of a mapped function
@@ -528,11 +537,11 @@ class _Connection(asyncio.Protocol):
             log.exception("Modbus request from %s (function %d) failed", self.client, fc)
             server.count_exception()
             return _exception(fc, ExcCodes.DEVICE_FAILURE)
-        return bytes([response.function_code]) + response.encode()
+        return response
 
 
-def _exception(fc: int, code: ExcCodes) -> bytes:
-    return bytes([(fc | 0x80) & 0xFF, int(code)])
+def _exception(fc: int, code: ExcCodes) -> ExceptionResponse:
+    return ExceptionResponse(fc & 0x7F, int(code))
 
 
 def _netloc(host: str, port: int) -> str:

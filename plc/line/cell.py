@@ -459,14 +459,18 @@ class LineCell(Scanned):
     def _scan_program(self, img: InputImage) -> OutputImage:
         program = self.program
         assert program is not None
+        resumed = False
         if self._t_prog_last is None:
             self._t_offset = img.t_s  # the program's first scan is at t = 0, as in `cablecell run`
         elif self._paused:
             # Freeze the program's clock over the hold: its profiles and timers resume where they were.
             self._t_offset += img.t_s - self._t_prog_last - self.period_s
+            resumed = True
         self._paused = False
         self._t_prog_last = img.t_s
         pimg = img._replace(t_s=img.t_s - self._t_offset) if self._t_offset else img
+        if resumed:
+            program.resume(pimg)  # a state with a moving reference re-plans from where the box stopped
         if self.injector is not None:
             try:
                 self.injector(pimg.t_s)  # --inject times are cycle times, re-armed every cycle

@@ -110,7 +110,7 @@ class PtpProgram(Program):
             arrived = Monitor(event, f"{state.name.lower()} reached {end[0]:+.3f}, {end[1]:.3f}", _distance_to(end),
                               below=tol, when=lambda e: self.segment is not None and self.segment.done(e.t))
             specs[state] = StateSpec(control=self._track, monitors=(arrived,), enter=self._entry(state),
-                                     taut=self._taut)
+                                     taut=self._taut, resume=self._resume(state))
         if self.lift is not None:
             specs[S.LIFT] = self.lift.spec()
             specs[S.SETDOWN] = self.lift.setdown_spec()
@@ -124,6 +124,16 @@ class PtpProgram(Program):
                                          self.profiles[state])
             return self.segment.duration_s
         return enter
+
+    def _resume(self, state: S) -> Callable[[InputImage], float]:
+        """After a hold: the rest of the segment from where the brakes stopped the box, starting from
+        rest with the segment's own peak speed and acceleration. Its frozen reference would ask for the
+        cruise speed at once, from a standstill and off the path: the cables jerk, one goes slack."""
+        def resume(img: InputImage) -> float:
+            e, prof = self.est, self.profiles[state]
+            self.segment = Segment.between((e.x, e.y), self.waypoints[state][1], img.t_s, prof.v_max, prof.accel)
+            return self.segment.duration_s
+        return resume
 
     def _taut(self) -> tuple[int, ...]:
         return (TOP, self.geo.side_in_half_plane(self.est.x)) if self.airborne() else ()

@@ -241,6 +241,16 @@ class Program(Scanned):
         self.out = spec.control(img)
         return self.out
 
+    def resume(self, img: InputImage) -> None:
+        """The first scan after a hold (`img` at the program's frozen time): the present state's
+        `resume` re-plans from where the box is; its state timeout is extended by what it still needs."""
+        spec = self.specs.get(self.fsm.state)
+        if spec is None or spec.resume is None:
+            return
+        remaining = spec.resume(img)
+        if remaining is not None:
+            self.expected_s = self.fsm.time_in_state(img.t_s) + remaining
+
     def _enter_fault(self, code: FaultCode, t: float, value: float) -> None:
         self.fault = FaultRecord(code, t, self.fsm.state, value)
         self.fsm.go(TaskState.FAULT, t)

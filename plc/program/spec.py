@@ -22,7 +22,10 @@ class StateSpec:
       duration [s] for the state timeout, or None for the default;
     - `coordinate`: discrete decisions taken each scan before the controller (brake latches);
     - `control`: the continuous controller (computation): input image → output image;
-    - `taut`: the cables the state relies on being taut (checked by the slack fault monitor).
+    - `taut`: the cables the state relies on being taut (checked by the slack fault monitor);
+    - `resume`: after a hold (the line's Hold/Unhold), re-plans the state's profile from where the
+      brakes stopped the box, returns the time it still needs [s]; None: the state carries on
+      from its frozen clock (fine where its controller tracks a position, not a moving reference).
     """
 
     control: Callable[[InputImage], OutputImage]
@@ -30,3 +33,4 @@ class StateSpec:
     enter: Callable[[InputImage], float | None] | None = None
     coordinate: Callable[[InputImage], None] | None = None
     taut: Callable[[], tuple[int, ...]] = _none
+    resume: Callable[[InputImage], float | None] | None = None

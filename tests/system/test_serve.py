@@ -31,6 +31,7 @@ from plc.core.images import DriveMode
 from plc.line.packml import Command, State
 from plc.line.record import RECORD_FILE
 from plc.line.registers import HR_CONTROLLER, HR_LINE_HEARTBEAT, IR_COUNT, CellStatus, decode_status
+from plc.program.fsm import TaskState
 
 UNIT = 1
 PACE = 20.0
@@ -157,11 +158,11 @@ class LogLines(logging.Handler):
 class Served:
     """A ServeApp on a background thread with its line client and heartbeat."""
 
-    def __init__(self, cfg: CellConfig, state_dir: Path, max_cycles: int = 0) -> None:
+    def __init__(self, cfg: CellConfig, state_dir: Path, max_cycles: int = 0, pace: float = PACE) -> None:
         self.log = LogLines()
         self.lines = self.log.lines
         self.state_dir = state_dir
-        self.app = ServeApp(cfg, ServeOptions(port=0, pace=PACE, state_dir=state_dir, max_cycles=max_cycles))
+        self.app = ServeApp(cfg, ServeOptions(port=0, pace=pace, state_dir=state_dir, max_cycles=max_cycles))
         self.app.start()
         self.thread = threading.Thread(target=self.app.run, name="serve", daemon=True)
         self.thread.start()
@@ -212,8 +213,9 @@ def reference(cfg: CellConfig) -> dict:
 def served(cfg: CellConfig, tmp_path: Path) -> Iterator[Callable[..., Served]]:
     made: list[Served] = []
 
-    def make(c: CellConfig | None = None, max_cycles: int = 0, state_dir: Path | None = None) -> Served:
-        s = Served(c or cfg, state_dir or tmp_path / "serve", max_cycles)
+    def make(c: CellConfig | None = None, max_cycles: int = 0, state_dir: Path | None = None,
+             pace: float = PACE) -> Served:
+        s = Served(c or cfg, state_dir or tmp_path / "serve", max_cycles, pace)
         made.append(s)
         return s
 
@@ -285,6 +287,40 @@ def test_hold_mid_cycle_waits_safely_and_resumes(served, cfg: CellConfig) -> Non
     st = s.line.wait_state(State.COMPLETE)
     assert st.cycles_done == 1 and st.fault == 0
     _near_target(st, cfg)
+
+
+@pytest.mark.parametrize("state, fraction", [("TRANSPORT", 0.5), ("TRANSPORT", 0.6), ("SHIFT", 0.5)])
+def test_a_ptp_hold_in_a_move_resumes_from_where_the_box_stopped_and_completes(served, cfg: CellConfig,
+                                                                                state: str, fraction: float) -> None:
+    """Hold half way through a PTP segment (the box moving at its cruise speed), Unhold: the segment is
+    re-planned from the braked box and the cycle completes with taut cables (before: cable_slack).
+    At pace 2 a segment's second half lasts long enough in wall time for the poll to see it."""
+    s = served(pace=2.0)
+    s.line.write(HR_CONTROLLER, 1)
+    s.line.start()
+    task_state = TaskState[state]
+
+    def midway() -> bool:
+        p = s.cell.program
+        return p is not None and p.state == task_state and p.fsm.time_in_state(p.est.t) >= fraction * p.expected_s
+
+    wait_for(midway, what=f"PTP {state} at {fraction:.0%}")
+    s.line.command(Command.HOLD)
+    s.line.wait_state(State.HELD)
+    held = s.truth()
+    s.wait_cell_time(1.0)
+    s.line.command(Command.UNHOLD)
+
+    def ended() -> CellStatus | None:
+        st = s.line.status()
+        return st if st.state in (State.COMPLETE, State.ABORTED) else None
+
+    st = wait_for(ended, what="the cycle's end")
+    assert (State(st.state), FaultCode(st.fault)) == (State.COMPLETE, FaultCode.NONE)
+    assert st.cycles_done == 1 and st.monitor == 7
+    _near_target(st, cfg)
+    assert any("Held -> Unholding" in line for line in s.lines)
+    assert held["truth.y"] > cfg.box.height_m / 2 + cfg.ptp.hover_m / 2  # held in the air, not on the ground
 
 
 def test_line_heartbeat_timeout_holds_with_fault_12(served, cfg: CellConfig) -> None:

@@ -130,6 +130,41 @@ def test_the_paper_ptp_lifts_like_the_swing_then_tracks_every_cable(cfg: CellCon
     assert all(m.mode == DriveMode.VELOCITY and m.brake_coil for m in out)
 
 
+def test_a_ptp_segment_resumed_after_a_hold_starts_from_rest_where_the_box_stopped(cfg: CellConfig) -> None:
+    """Unhold in the transport: the rest of the segment is planned from where the brakes stopped the
+    box (the camera's position), from rest, with the segment's own peak speed; the state timeout grows
+    by what it still needs. The frozen reference would ask for cruise speed at once, off the path."""
+    prog, cell = _ptp_in(cfg, TaskState.LIFT)
+    period = cfg.scan.period_s
+    cell.y = cfg.task.lift_height  # the camera sees the lift done once its profile has run
+    for _ in range(int(10 / period)):
+        if prog.state == TaskState.TRANSPORT:
+            break
+        prog.scan(cell.image())
+        cell.step(period)
+    assert prog.state == TaskState.TRANSPORT
+    seg = prog.segment
+    assert seg is not None
+    for _ in range(int(seg.duration_s / 2 / period)):  # half way: cruising
+        prog.scan(cell.image())
+        cell.step(period)
+    frozen_vx = seg.reference(cell.t_s)[2]
+    assert abs(frozen_vx) > 0.5 * seg.profile.v_max  # what the frozen clock would command on resume
+    cell.x -= 0.03  # the brakes stopped the box short of the reference
+    prog.est.update(cell.image())
+    prog.resume(cell.image())
+    new = prog.segment
+    assert new is not seg and new is not None
+    assert new.start == (prog.est.x, prog.est.y) and new.end == seg.end
+    assert new.reference(cell.t_s)[2:] == (0.0, 0.0)  # from rest
+    assert new.profile.v_max == seg.profile.v_max and new.profile.accel == seg.profile.accel
+    assert prog.expected_s == pytest.approx(prog.fsm.time_in_state(cell.t_s) + new.duration_s)
+    cell.step(period)
+    out = prog.scan(cell.image())
+    assert prog.state == TaskState.TRANSPORT and prog.fault is None
+    assert all(m.mode == DriveMode.VELOCITY and m.brake_coil for m in out)
+
+
 def _steady_tension(cfg: CellConfig, cell: SyntheticCell, est: Estimator, scans: int) -> float:
     for _ in range(scans):
         cell.step(cfg.scan.period_s)

@@ -19,6 +19,10 @@ scan:
   period_s: 0.001     # [s] PLC task cycle
   watchdog_overruns: 20       # sensitivity (CODESYS): this many consecutive overruns, or one scan this many periods long; a VM's tail reaches 10-20 ms
   trace_flush_s: 1.0          # [s] trace.csv is flushed at least this often
+  realtime: false             # paced scans (serve, the virtual cell): SCHED_FIFO, one CPU, mlockall, a final spin
+  realtime_priority: 80       # SCHED_FIFO priority of the scan thread (1-99)
+  realtime_cpu: null          # the CPU the scan thread is pinned to; null: the last one
+  spin_s: 0.0002              # [s] spun (not slept) before each deadline in real-time mode
 
 controller:
   startup_s: 0.20             # [s] brakes released and drives enabled before monitor 1 may fire

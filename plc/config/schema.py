@@ -209,6 +209,11 @@ class Rating(_Frozen):
 class Scan(_Frozen):
     period_s: Annotated[float, Field(ge=1e-4, le=0.02)]
     watchdog_overruns: Annotated[int, Field(ge=1)]
+    # paced scans (serve, the virtual cell): SCHED_FIFO, one CPU, mlockall, a final spin (plc/runtime/realtime.py)
+    realtime: bool = False
+    realtime_priority: Annotated[int, Field(ge=1, le=99)] = 80
+    realtime_cpu: Annotated[int, Field(ge=0)] | None = None  # None: the last CPU the process may use
+    spin_s: Annotated[float, Field(ge=0, le=0.005)] = 0.0002
     trace_flush_s: Pos
 
 

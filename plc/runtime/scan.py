@@ -16,11 +16,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from plc.config.schema import Scan
 from plc.core.faults import FaultCode
 from plc.core.images import SAFE_OUTPUT, InputImage, OutputImage
 from plc.core.scanned import Scanned
 from plc.core.stats import percentile_us
 from plc.core.target import Target, TargetError
+from plc.runtime import realtime
 
 
 class Meter(Protocol):
@@ -33,6 +35,20 @@ class Trace(Protocol):
     """Keeps each scan's images (plc.record.trace.TraceWriter)."""
 
     def record(self, img: InputImage, out: OutputImage, state: int, monitor: int, truth: tuple) -> None: ...
+
+
+@dataclass(frozen=True)
+class RealtimeMode:
+    """scan.realtime's settings (plc.runtime.realtime)."""
+
+    priority: int = 80
+    cpu: int | None = None
+    spin_s: float = 0.0002
+
+    @staticmethod
+    def of(scan: Scan) -> RealtimeMode | None:
+        """The mode a config asks for: None unless scan.realtime."""
+        return RealtimeMode(scan.realtime_priority, scan.realtime_cpu, scan.spin_s) if scan.realtime else None
 
 
 @dataclass
@@ -52,7 +68,8 @@ class ScanRuntime:
     def __init__(self, target: Target, program: Scanned, meter: Meter, trace: Trace,
                  period_s: float, pace: float | None = None, watchdog_overruns: int = 5,
                  hooks: list[Callable[[float], None]] | None = None,
-                 progress: Callable[[float, Scanned], None] | None = None):
+                 progress: Callable[[float, Scanned], None] | None = None,
+                 realtime_mode: RealtimeMode | None = None):
         self.target = target
         self.program = program
         self.meter = meter
@@ -62,6 +79,7 @@ class ScanRuntime:
         self.watchdog_overruns = watchdog_overruns
         self.hooks = hooks or []  # called with t at the start of each scan (fault injection, line I/O)
         self.progress = progress
+        self.realtime_mode = realtime_mode  # paced runs only: SCHED_FIFO, pinned CPU, mlockall, final spin
         self.stats = ScanStats()
         self.k = 0
         self.target_error: TargetError | None = None
@@ -126,8 +144,18 @@ class ScanRuntime:
         return self.stats
 
     def _run_paced(self, until: Callable[[Scanned], bool], max_scans: int) -> None:
+        mode = self.realtime_mode
+        rt = realtime.enter(mode.priority, mode.cpu, mode.spin_s) if mode is not None else None
+        try:
+            self._paced_loop(until, max_scans, rt.spin_ns if rt is not None else 0)
+        finally:
+            if rt is not None:
+                realtime.leave(rt)
+
+    def _paced_loop(self, until: Callable[[Scanned], bool], max_scans: int, spin_ns: int) -> None:
         assert self.pace is not None
         period_ns = int(self.period_s / self.pace * 1e9)
+        clock = time.monotonic_ns
         start = time.monotonic_ns()
         k0 = self.k  # deadlines count from this run's first scan, so run() can be entered again
         next_progress = 0.0
@@ -149,9 +177,11 @@ class ScanRuntime:
                 continue
             self.stats.consecutive_overruns = 0
             remaining = deadline - now
-            if remaining > 0:
-                time.sleep(remaining / 1e9)
-            self.stats.lateness_ns.append(max(0, time.monotonic_ns() - deadline))
+            if remaining > spin_ns:
+                time.sleep((remaining - spin_ns) / 1e9)
+            while spin_ns and clock() < deadline:  # the last stretch spun: leave the moment it passes
+                pass
+            self.stats.lateness_ns.append(max(0, clock() - deadline))
             if self.progress is not None and self.k * self.period_s >= next_progress:
                 self.progress(self.k * self.period_s, self.program)
                 next_progress += 0.25

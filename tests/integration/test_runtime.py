@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import logging
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from plc.app.plant import fmu_target
@@ -69,6 +76,73 @@ def test_paced_mode_keeps_deadlines_and_counts_lateness():
     # 1 s of cell time at 20×: 50 ms of wall time at least (absolute deadlines); how much more is the
     # machine's business (benchmarks/bench_serve.py measures the lateness)
     assert stats.wall_time_s >= 0.049
+
+
+def _paced_run(cfg, realtime_mode, hooks):
+    from plc.methods.swing import SwingProgram
+    from plc.record.energy import EnergyMeter
+    from plc.record.trace import TraceWriter
+    from plc.runtime.scan import ScanRuntime
+
+    target = fmu_target(cfg)
+    target.start()
+    try:
+        rt = ScanRuntime(target, SwingProgram(cfg), EnergyMeter(cfg), TraceWriter(None, (), 1.0), cfg.scan.period_s,
+                         pace=20.0, watchdog_overruns=1000, hooks=hooks, realtime_mode=realtime_mode)
+        return rt.run(lambda p: False, max_time_s=0.2)
+    finally:
+        target.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux scheduling calls")
+def test_realtime_mode_runs_the_scan_thread_fifo_on_one_cpu_and_restores_it(caplog):
+    """scan.realtime: during the paced run the scan thread is SCHED_FIFO at the configured priority,
+    pinned to one CPU; afterwards it is back as it was. Without the privilege: one warning line and
+    the plain mode (what an unprivileged process gets)."""
+    from plc.runtime.scan import RealtimeMode
+
+    cfg = load_config(overrides=["scan.realtime=true", "scan.realtime_priority=10"])
+    mode = RealtimeMode.of(cfg.scan)
+    assert mode is not None and mode.priority == 10
+    before = (os.sched_getscheduler(0), os.sched_getaffinity(0))
+    seen: list[tuple[int, int, frozenset[int]]] = []
+    caplog.set_level(logging.INFO, "plc.runtime.realtime")
+    stats = _paced_run(cfg, mode, [lambda t: seen.append(
+        (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, frozenset(os.sched_getaffinity(0))))])
+    assert stats.scans == 200 and len(seen) == 200
+    assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == before
+    warned = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    if not warned:  # permitted (root, CAP_SYS_NICE or RLIMIT_RTPRIO): every scan ran FIFO on one CPU
+        assert all(pol == os.SCHED_FIFO and prio == 10 and len(cpus) == 1 for pol, prio, cpus in seen)
+        assert any("SCHED_FIFO 10 on CPU" in r.getMessage() for r in caplog.records)
+    else:  # not permitted: one line, and the plain mode throughout
+        assert len(warned) == 1 and "plain paced scan" in warned[0]
+        assert all(pol == before[0] for pol, _, _ in seen)
+
+
+@pytest.mark.skipif(shutil.which("setpriv") is None, reason="setpriv (util-linux) drops the capability")
+def test_realtime_mode_without_the_privilege_is_one_line_and_the_plain_scan():
+    """A process without CAP_SYS_NICE (dropped by setpriv, RLIMIT_RTPRIO 0) asking for scan.realtime:
+    one warning line naming scan.realtime, then the plain paced scan runs to its end."""
+    code = (
+        "import logging, os, resource, sys\n"
+        "resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))\n"
+        "logging.basicConfig(level=logging.WARNING, format='%(levelname)s %(message)s')\n"
+        "sys.path.insert(0, sys.argv[1])\n"
+        "from test_runtime import _paced_run\n"
+        "from plc.config.schema import load_config\n"
+        "from plc.runtime.scan import RealtimeMode\n"
+        "cfg = load_config(overrides=['scan.realtime=true'])\n"
+        "st = _paced_run(cfg, RealtimeMode.of(cfg.scan), [])\n"
+        "print('scans', st.scans, 'policy', os.sched_getscheduler(0))\n"
+    )
+    done = subprocess.run(["setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice", "--",
+                           sys.executable, "-c", code, str(Path(__file__).parent)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    warnings = [line for line in done.stderr.splitlines() if line.startswith("WARNING")]
+    assert len(warnings) == 1 and "scan.realtime" in warnings[0] and "plain paced scan" in warnings[0], done.stderr
+    assert done.stdout.split() == ["scans", "200", "policy", str(os.SCHED_OTHER)]
 
 
 def test_blocked_scan_trips_the_watchdog_and_reaches_the_safe_state():

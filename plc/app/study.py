@@ -39,7 +39,7 @@ from plc.studies.sweep import (
 
 RunCycle = Callable[..., Any]  # plc.app.run.run_cycle: (cfg, controller, target_kind, out_dir, ...) -> RunResult
 _local = threading.local()
-_WRITE_LOCK = threading.Lock()  # pyplot (the run report's plots) is not thread-safe
+_WRITE_LOCK = threading.Lock()  # one run directory written at a time (its files and plots)
 
 
 def _close_at_exit(target: FmuTarget) -> None:

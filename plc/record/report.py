@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 from plc.core.images import MOTORS
+from plc.record.figures import figure, pick, save, step_points, thinned
 from plc.record.trace import Columns, TraceError, read_trace
 
 PHASES_SWING = ("1-2", "2-3", "3-4", "4-5", "5-6", "6-7")
@@ -44,15 +45,6 @@ def _phase_rows(summary: dict) -> tuple[dict[str, list[float]], list[float]]:
 
 
 # -- plots ---------------------------------------------------------------------------------------
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _xy(trace: Columns) -> tuple[list[float], list[float], str]:
     if "truth.x" in trace.columns:
         return trace.column("truth.x"), trace.column("truth.y"), "plant ground truth"
@@ -63,7 +55,8 @@ def plot_trajectory(ax, summary: dict, trace: Columns, title: str) -> None:
     from matplotlib.patches import Rectangle
 
     x, y, src = _xy(trace)
-    ax.plot(x, y, lw=1.2, label=f"box centre ({src})")
+    idx = thinned(len(x))
+    ax.plot(pick(x, idx), pick(y, idx), lw=1.2, label=f"box centre ({src})")
     t = trace.column("t")
     for mon in summary["monitors"]:
         i = min(bisect.bisect_left(t, mon["t"] - 1e-9), len(t) - 1)  # by time: paced runs skip rows
@@ -100,9 +93,11 @@ def plot_energy(ax, summary: dict, trace: Columns, title: str) -> None:
     t = trace.column("t")
     cum = _cumulative_energy(trace, summary["scan_period_s"])
     total = [a + b + c for a, b, c in zip(cum["top"], cum["left"], cum["right"], strict=True)]
+    idx = thinned(len(t))
+    tt = pick(t, idx)
     for m in MOTORS:
-        ax.plot(t, cum[m], label=m)
-    ax.plot(t, total, "k", lw=1.5, label="all motors")
+        ax.plot(tt, pick(cum[m], idx), label=m)
+    ax.plot(tt, pick(total, idx), "k", lw=1.5, label="all motors")
     for mon in summary["monitors"]:
         ax.axvline(mon["t"], color="0.7", lw=0.6)
         ax.text(mon["t"], ax.get_ylim()[1] * 0.02, str(mon["id"]), fontsize=7)
@@ -115,11 +110,11 @@ def plot_energy(ax, summary: dict, trace: Columns, title: str) -> None:
 def plot_brakes(ax, summary: dict, trace: Columns, title: str) -> None:
     t = trace.column("t")
     for k, m in enumerate(MOTORS):
-        coil = trace.column(f"{m}.brake_coil")
-        held = trace.column(f"{m}.brake_engaged")
+        tc, coil = step_points(t, trace.column(f"{m}.brake_coil"))  # on/off signals: their switching points
+        th, held = step_points(t, trace.column(f"{m}.brake_engaged"))
         base = 2 * k
-        ax.fill_between(t, base, [base + 0.8 * c for c in coil], step="post", alpha=0.4, label=f"{m} coil energised")
-        ax.plot(t, [base + 0.8 * h for h in held], lw=0.8, color="k")
+        ax.fill_between(tc, base, [base + 0.8 * c for c in coil], step="post", alpha=0.4, label=f"{m} coil energised")
+        ax.plot(th, [base + 0.8 * h for h in held], lw=0.8, color="k", drawstyle="steps-post")
     ax.set_yticks([0.4, 2.4, 4.4], [f"{m}" for m in MOTORS])
     ax.set_xlabel("t [s]")
     ax.set_title(title + " (shaded: coil on = brake released; line: brake holding)")
@@ -127,16 +122,13 @@ def plot_brakes(ax, summary: dict, trace: Columns, title: str) -> None:
 
 
 def write_run_plots(out_dir: Path, summary: dict, trace: Columns) -> list[str]:
-    plt = _plt()
     label = f"{summary['controller']} on {summary['target']}"
     files = []
     for name, fn, size in (("trajectory.png", plot_trajectory, (7, 6)), ("energy.png", plot_energy, (8, 4.5)),
                            ("brakes.png", plot_brakes, (8, 3.5))):
-        fig, ax = plt.subplots(figsize=size)
+        fig, ax = figure(size)
         fn(ax, summary, trace, f"{name.split('.')[0].capitalize()} — {label}")
-        fig.tight_layout()
-        fig.savefig(out_dir / name, dpi=110)
-        plt.close(fig)
+        save(fig, out_dir / name, dpi=110)
         files.append(name)
     return files
 
@@ -222,17 +214,14 @@ def write_comparison(out: Path, cfg, swing: dict, ptp: dict, baselines: dict[str
 
 
 def _comparison_plots(out: Path) -> None:
-    plt = _plt()
     runs = {name: (json.loads((out / name / "summary.json").read_text()), read_trace(out / name / "trace.csv"))
             for name in ("swing", "ptp")}
     for fname, fn in (("trajectories.png", plot_trajectory), ("energy.png", plot_energy), ("brakes.png", plot_brakes)):
-        fig, axes = plt.subplots(1, 2, figsize=(14, 5))
+        fig, axes = figure((14, 5), 1, 2)
         for ax, name in zip(axes, ("swing", "ptp"), strict=True):
             s, tr = runs[name]
             fn(ax, s, tr, f"{'Swing (proposed)' if name == 'swing' else 'PTP'}")
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=100)
-        plt.close(fig)
+        save(fig, out / fname, dpi=100)
 
 
 def _differences_markdown(sw: dict, pt: dict) -> list[str]:

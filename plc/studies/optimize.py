@@ -35,6 +35,7 @@ import yaml
 
 from plc.config.schema import CONFIG_DIR, CellConfig, ConfigError, load_config_from_tree, load_yaml
 from plc.control.feasibility import check_task
+from plc.record.figures import figure, save
 from plc.studies.executors import Executor
 from plc.studies.sweep import Point
 
@@ -477,11 +478,6 @@ def breakdown(row: dict, measure: str) -> list[tuple[str, float]]:
 
 
 def _write_report(out: Path, setup: Setup, results: list[TrialResult], best: TrialResult | None, doc: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     plots = []
     xs = [r.number for r in results]
     ys: list[float] = [r.mean_energy_J if r.feasible and r.mean_energy_J is not None else math.nan for r in results]
@@ -495,12 +491,10 @@ def _write_report(out: Path, setup: Setup, results: list[TrialResult], best: Tri
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=100)
-        plt.close(fig)
+        save(fig, out / name, dpi=100)
         plots.append(name)
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, ax = figure((6, 3.5))
     ax.plot(xs, ys, "o", ms=3, label="feasible trial (mean energy)")
     ax.plot(xs, running, "-", label="best so far")
     if doc["baseline_nominal_energy_J"]:
@@ -510,7 +504,7 @@ def _write_report(out: Path, setup: Setup, results: list[TrialResult], best: Tri
             if r.feasible and r.task_time_s is not None and r.mean_energy_J is not None]
     front = pareto(feas)
     if feas:
-        fig, ax = plt.subplots(figsize=(6, 3.5))
+        fig, ax = figure((6, 3.5))
         ax.plot([p[0] for p in feas], [p[1] for p in feas], "o", ms=3, label="feasible trial")
         fr = sorted(p for p in feas if p[2] in front)
         ax.plot([p[0] for p in fr], [p[1] for p in fr], "r-o", ms=4, label="Pareto front")

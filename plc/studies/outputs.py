@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from plc.config.schema import CellConfig
+from plc.record.figures import figure, save
 from plc.record.files import write_json_atomic
 from plc.studies.sweep import ENERGY_COLUMNS, ENERGY_DECIMALS, SweepResult, value_text
 
@@ -102,18 +103,14 @@ def plot_name(key: str) -> str:
 def write_plots(out: Path, result: SweepResult) -> list[str]:
     """Per swept key: energy (and, for `both`, the saving) against it, one line per combination of the
     other keys' values (and per method). Object-oriented matplotlib (Agg), no pyplot state."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     names = []
     has_saving = result.controller == "both"
     for axis in result.axes:
         others = [a for a in result.axes if a.key != axis.key]
         xs = list(range(len(axis.values))) if not _numeric(axis.values) else list(axis.values)
-        fig = Figure(figsize=(7.5, 8 if has_saving else 4.5))
-        FigureCanvasAgg(fig)
-        ax_e = fig.add_subplot(2 if has_saving else 1, 1, 1)
-        ax_s = fig.add_subplot(2, 1, 2, sharex=ax_e) if has_saving else None
+        fig, axes = figure((7.5, 8 if has_saving else 4.5), 2 if has_saving else 1, 1, sharex=True, squeeze=False)
+        ax_e = axes[0][0]
+        ax_s = axes[1][0] if has_saving else None
         controllers = ("swing", "ptp") if has_saving else (result.controller,)
         faulted = False
         for combo in itertools.product(*(a.values for a in others)):
@@ -148,9 +145,8 @@ def write_plots(out: Path, result: SweepResult) -> list[str]:
         if not _numeric(axis.values):
             last.set_xticks(xs, [value_text(v) for v in axis.values])
         ax_e.set_title(f"sweep over {axis.key}")
-        fig.tight_layout()
         name = plot_name(axis.key)
-        fig.savefig(out / name, dpi=100)
+        save(fig, out / name, dpi=100)
         names.append(name)
     return names
 

@@ -1,14 +1,18 @@
-"""Co-simulation speed of the default swing run on the FMU target.
+"""Co-simulation speed of the default swing run on the FMU target, each figure beside its goal
+(issue 18).
 
-Prints: the real-time factor (simulated s per wall s; median of N runs) with and without writing
-the run directory, the program's per-scan execution time p50/p99, and a breakdown of one scan
-(target read / program / energy+trace capture / target write+advance) to show what dominates.
-Run: python benchmarks/bench_cosim.py [N]
+Prints: the real-time factor (simulated s per wall s; median of N runs) of the scan loop and with
+the run directory written, `cablecell run` as a process (start to run directory written, plots
+included), the program's per-scan execution time p50/p99, and a breakdown of one scan (target
+read / program / energy+trace capture / target write+advance) to show what dominates.
+Run: python benchmarks/bench_cosim.py [N]   (PYTHONPATH=<an older checkout> measures that one)
 """
 
 from __future__ import annotations
 
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -52,10 +56,24 @@ def breakdown(cfg) -> dict[str, float]:
     return {k: statistics.median(v) / 1000 for k, v in parts.items()}
 
 
+def process_rtf(sim_s: float) -> float:
+    """`cablecell run` as a new process: simulated time per wall second, start to exit."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "plc", "run", "--out", str(Path(tmp) / "run")], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=os.environ.copy())
+        return sim_s / (time.perf_counter() - t0)
+
+
+def goal(value: float, target: float, better: str, unit: str = "") -> str:
+    met = value >= target if better == "high" else value <= target
+    return f"[goal {'≥' if better == 'high' else '≤'} {target:g}{unit}: {'met' if met else 'not met'}]"
+
+
 def main(n: int = 5) -> None:
     cfg = load_config()
     run_cycle(cfg)  # warm-up: FMU build check, imports, page cache
-    rtf, rtf_dir, p50, p99 = [], [], [], []
+    rtf, rtf_dir, rtf_proc, p50, p99 = [], [], [], [], []
     for _ in range(n):
         s = run_cycle(cfg).summary
         rtf.append(s["sim_time_s"] / s["wall_time_s"])
@@ -65,16 +83,25 @@ def main(n: int = 5) -> None:
             t0 = time.perf_counter()
             s2 = run_cycle(cfg, out_dir=Path(tmp) / "run").summary
             rtf_dir.append(s2["sim_time_s"] / (time.perf_counter() - t0))
+        rtf_proc.append(process_rtf(s["sim_time_s"]))
     print(f"default swing run: {s['sim_time_s']:.2f} s simulated, {s['scans']} scans of {cfg.scan.period_s * 1e3:g} ms")
-    print(f"real-time factor, scan loop (trace captured in memory): median {statistics.median(rtf):.1f}x "
-          f"(min {min(rtf):.1f}, max {max(rtf):.1f}, n={n})")
+    m = statistics.median(rtf)
+    print(f"real-time factor, scan loop (trace captured in memory): median {m:.1f}x "
+          f"(min {min(rtf):.1f}, max {max(rtf):.1f}, n={n}) {goal(m, 100, 'high', 'x')}")
     print(f"real-time factor incl. writing the run directory (trace.csv, summary, report, plots): "
           f"median {statistics.median(rtf_dir):.1f}x")
-    print(f"program alone per scan: p50 {statistics.median(p50):.1f} us, p99 {statistics.median(p99):.1f} us")
+    m = statistics.median(rtf_proc)
+    print(f"`cablecell run` as a process, start to run directory written: median {m:.1f}x "
+          f"({s['sim_time_s'] / m:.2f} s) {goal(m, 12, 'high', 'x')}")
+    m = statistics.median(p50)
+    print(f"program alone per scan: p50 {m:.1f} us {goal(m, 5, 'low', ' us')}, p99 {statistics.median(p99):.1f} us")
     parts = breakdown(cfg)
     total = sum(parts.values())
     print("one scan, median us: " + ", ".join(f"{k} {v:.1f} ({100 * v / total:.0f} %)" for k, v in parts.items())
-          + f"; sum {total:.1f} us")
+          + f"; sum {total:.1f} us {goal(total, 10, 'low', ' us')}")
+    fmu = parts["read"] + parts["write+advance"]
+    print(f"  FmuTarget write + advance + read {fmu:.1f} us {goal(fmu, 4, 'low', ' us')}; "
+          f"energy + trace {parts['energy+trace']:.1f} us {goal(parts['energy+trace'], 1, 'low', ' us')}")
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ from plc.line.packml import Command, State  # noqa: E402
 from plc.line.registers import HR_LINE_HEARTBEAT, IR_COUNT, IR_STATE  # noqa: E402
 from plc.record.energy import EnergyMeter  # noqa: E402
 from plc.record.trace import TraceWriter  # noqa: E402
-from plc.runtime.scan import ScanRuntime, ScanStats  # noqa: E402
+from plc.runtime.scan import RealtimeMode, ScanRuntime, ScanStats  # noqa: E402
 
 UNIT = 1
 
@@ -59,13 +59,19 @@ def row(label: str, st: ScanStats) -> str:
             f"overruns {st.overruns:5d}/{st.scans:<6d} scan exec p50 {pct(ex, 50):5.1f} us")
 
 
+def realtime(cfg: CellConfig) -> CellConfig:
+    """The same config with scan.realtime on (SCHED_FIFO, pinned CPU, mlockall, final spin)."""
+    return cfg.model_copy(update={"scan": cfg.scan.model_copy(update={"realtime": True})})
+
+
 def bare_runtime(cfg: CellConfig, seconds: float) -> ScanStats:
     """The runtime alone (what `cablecell run` paced at 1 would be): the serve layer's baseline."""
     target = make_target(cfg, "fmu")
     target.start()
     try:
         rt = ScanRuntime(target, make_program(cfg, "swing"), EnergyMeter(cfg), TraceWriter(None, (), 1.0),
-                         cfg.scan.period_s, pace=1.0, watchdog_overruns=10**9)
+                         cfg.scan.period_s, pace=1.0, watchdog_overruns=10**9,
+                         realtime_mode=RealtimeMode.of(cfg.scan))
         rt.run(lambda p: p.finished, max_time_s=seconds)
         return rt.stats
     finally:
@@ -208,7 +214,14 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_config()
     print(f"scan period {cfg.scan.period_s * 1e3:.1f} ms, pace 1, window {args.seconds:g} s of Execute each\n")
-    print(row("bare runtime (no serve, no server)", bare_runtime(cfg, args.seconds)))
+    plain = bare_runtime(cfg, args.seconds)
+    print(row("bare runtime (no serve, no server)", plain))
+    rt = bare_runtime(realtime(cfg), args.seconds)
+    print(row("bare runtime, scan.realtime", rt))
+    late = [x / 1000 for x in rt.lateness_ns]
+    p50, p99 = pct(late, 50), pct(late, 99)
+    print(f"  scan.realtime lateness p50 {p50:.1f} us [goal ≤ 20 us: {'met' if p50 <= 20 else 'not met'}], "
+          f"p99 {p99:.1f} us [goal ≤ 200 us: {'met' if p99 <= 200 else 'not met'}]")
     results = {}
     conditions = (
         ("serve, no client", dict(poll_s=None)),
@@ -217,9 +230,12 @@ def main() -> None:
         ("serve, line 10 ms + 2-client Modbus flood", dict(poll_s=0.010, flood=2)),
         ("serve+OPC UA, no OPC UA client", dict(poll_s=0.010, opcua=True)),
         ("serve+OPC UA, subscribed client", dict(poll_s=0.010, opcua=True, subscribe=True)),
+        ("serve realtime, line polling 10 ms", dict(poll_s=0.010, rt=True)),
+        ("serve realtime, line 10 ms + flood", dict(poll_s=0.010, flood=2, rt=True)),
     )
     for label, kw in conditions:
-        stats, rtt, exchange = serve_window(cfg, args.seconds, **kw)  # type: ignore[arg-type]
+        c = realtime(cfg) if kw.pop("rt", False) else cfg
+        stats, rtt, exchange = serve_window(c, args.seconds, **kw)  # type: ignore[arg-type]
         results[label] = (stats, rtt, exchange)
         print(row(label, stats))
     print()

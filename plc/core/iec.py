@@ -39,15 +39,17 @@ class TON:
     Time is passed in (the scan's time), so the block is deterministic in co-simulation.
     """
 
-    __slots__ = ("PT", "_start", "Q", "ET")
+    __slots__ = ("PT", "_start", "IN", "Q", "ET")
 
     def __init__(self, pt_s: float) -> None:
         self.PT = pt_s
         self._start: float | None = None
+        self.IN = False  # the last input: a timer whose IN is false is at rest (a False call changes nothing)
         self.Q = False
         self.ET = 0.0
 
     def __call__(self, in_: bool, t_s: float) -> bool:
+        self.IN = in_
         if not in_:
             self._start = None
             self.Q = False

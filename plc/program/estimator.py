@@ -98,24 +98,31 @@ class Estimator:
         a = min(1.0, dt / TENSION_FILTER_S) if late else self._tension_alpha
         a_fast = min(1.0, dt / TENSION_FAST_FILTER_S) if late else self._fast_alpha
         step = dt if late else self.period_s
-        for k in range(3):
-            fb = m[k]
-            self.length[k] = self.length0[k] - c[k] * (fb.angle_rad - self.angle0[k])
-            kt, inertia, c0, per_nm = self._tension_model[k]
-            accel = (fb.speed_rad_s - self.speed[k]) / step
+        # the lists bound once (this loop runs every scan; an attribute lookup costs as much as a multiply)
+        length, length0, angle0, speed = self.length, self.length0, self.angle0, self.speed
+        signed_n, tension, fast_signed, tension_fast = (self._tension_signed_N, self.tension_N,
+                                                        self._tension_fast_signed_N, self.tension_fast_N)
+        peak, current, brake = self.tension_peak_N, self.current, self.brake
+        for k, fb, model in zip((0, 1, 2), m, self._tension_model, strict=True):
+            w = fb.speed_rad_s
+            length[k] = length0[k] - c[k] * (fb.angle_rad - angle0[k])
+            kt, inertia, c0, per_nm = model
+            accel = (w - speed[k]) / step
             raw = (kt * fb.current_A - inertia * accel - c0) * per_nm
-            signed = self._tension_signed_N[k] + (raw - self._tension_signed_N[k]) * a
-            self._tension_signed_N[k] = signed
+            sk = signed_n[k]
+            signed = sk + (raw - sk) * a
+            signed_n[k] = signed
             tk = signed if signed > 0.0 else 0.0
-            self.tension_N[k] = tk
-            fast = self._tension_fast_signed_N[k] + (raw - self._tension_fast_signed_N[k]) * a_fast
-            self._tension_fast_signed_N[k] = fast
-            self.tension_fast_N[k] = fast if fast > 0.0 else 0.0
-            if tk > self.tension_peak_N[k]:
-                self.tension_peak_N[k] = tk
-            self.speed[k] = fb.speed_rad_s
-            self.current[k] = fb.current_A
-            self.brake[k] = fb.brake_engaged
+            tension[k] = tk
+            fk = fast_signed[k]
+            fast = fk + (raw - fk) * a_fast
+            fast_signed[k] = fast
+            tension_fast[k] = fast if fast > 0.0 else 0.0
+            if tk > peak[k]:
+                peak[k] = tk
+            speed[k] = w
+            current[k] = fb.current_A
+            brake[k] = fb.brake_engaged
         if self.calibrated:
             side = self.geo.side_in_half_plane(self.x)
             p = self.geo.intersect(0, self.length[0], side, self.length[side])

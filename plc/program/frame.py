@@ -59,6 +59,9 @@ class Program(Scanned):
         self.mass_estimate_kg: float | None = None
         self._weight_N = self.mass_kg * cfg.plant.gravity_m_s2
         self._per_ea = 1.0 / cfg.cable.ea_N
+        self._scan_no = 0  # scans taken: the key of what is worked out once per scan
+        self._taut_key: tuple[TaskState, int] | None = None
+        self._taut_now: tuple[int, ...] = ()
 
     # -- to be provided by the method --------------------------------------------------------------
     def state_specs(self) -> dict[TaskState, StateSpec]:
@@ -149,10 +152,14 @@ class Program(Scanned):
         taut = self.taut_cables()
         if not taut:
             return 0.0
-        e = self.est
-        expected = self.expected_tensions_N(taut)
-        return max(abs(e.slack_m(k) + t * self.geo.length(k, e.x, e.y) * self._per_ea)
-                   for k, t in zip(taut, expected, strict=True))
+        e, length, per_ea = self.est, self.geo.length, self._per_ea
+        worst = 0.0
+        for k, t in zip(taut, self.expected_tensions_N(taut), strict=True):
+            lk = length(k, e.x, e.y)  # Estimator.slack_m's distance, worked out once for both terms
+            v = abs(e.length[k] - lk + t * lk * per_ea)
+            if v > worst:
+                worst = v
+        return worst
 
     def slip_signal(self) -> float:
         """1.0 while a taut cable of an airborne box, its brake released and its drive reeling in, has lost
@@ -170,9 +177,15 @@ class Program(Scanned):
         return 0.0
 
     def taut_cables(self) -> tuple[int, ...]:
-        """The cables the present state relies on being taut (checked for slack)."""
-        spec = self.specs.get(self.fsm.state)
-        return spec.taut() if spec is not None else ()
+        """The cables the present state relies on being taut (checked for slack). A state's `taut` reads
+        the estimator only, so it is worked out once per scan and state (the slack and slip monitors and
+        the controller's Jacobian all ask)."""
+        key = (self.fsm.state, self._scan_no)
+        if key != self._taut_key:
+            spec = self.specs.get(self.fsm.state)
+            self._taut_now = spec.taut() if spec is not None else ()
+            self._taut_key = key
+        return self._taut_now
 
     def airborne(self) -> bool:
         """The box's bottom is clear of the ground: its cables carry it."""
@@ -212,6 +225,7 @@ class Program(Scanned):
     def scan(self, img: InputImage) -> OutputImage:
         est = self.est
         est.update(img)
+        self._scan_no += 1
         t = img.t_s
         state = self.fsm.state
         if state == TaskState.FAULT:

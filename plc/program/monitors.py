@@ -92,7 +92,7 @@ class MonitorBank:
         fired: list[Firing] = []
         for m, test, ton in self._by_state.get(state, ()):
             hit = test(est)
-            if ton is not None:
+            if ton is not None and (hit or ton.IN):  # a timer at rest that sees False stays at rest
                 hit = ton(hit, t_s)
             if hit:
                 fired.append(Firing(m.event, m.name, t_s, m.signal(est)))

@@ -40,17 +40,19 @@ class EnergyMeter:
                 dt = img.t_s - self._t_last
             self._t_last = img.t_s
         ph = last_monitor
-        for k, (fb, cmd) in enumerate(((img.top, out.top), (img.left, out.left), (img.right, out.right))):
+        net, consumed, supply = self.net, self.consumed, self.supply
+        phases, supply_phases = self.phases, self.supply_phases
+        for k, fb, cmd in ((0, img.top, out.top), (1, img.left, out.left), (2, img.right, out.right)):
             p = fb.voltage_V * fb.current_A * dt
-            self.net[k] += p
+            net[k] += p
             if p > 0.0:
-                self.consumed[k] += p
-                d = self.phases[k]
+                consumed[k] += p
+                d = phases[k]
                 d[ph] = d.get(ph, 0.0) + p
             ps = fb.power_W * dt
             if ps > 0.0:
-                self.supply[k] += ps
-                d = self.supply_phases[k]
+                supply[k] += ps
+                d = supply_phases[k]
                 d[ph] = d.get(ph, 0.0) + ps
             if cmd.brake_coil:
                 self.coil_on_s[k] += dt

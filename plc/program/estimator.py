@@ -70,8 +70,10 @@ class Estimator:
         self.drive_age_s = 0.0
         self.drive_fault = False
         self.io_fault = 0
+        self.updates = 0  # images taken in: what is derived from the estimate is valid for one of them
 
     def update(self, img: InputImage) -> None:
+        self.updates += 1
         released = self.brake[0] and not img.top.brake_engaged
         # the scan's own time step: a paced scan may come late (its speeds and filters must see the
         # real step); one on time — always in co-simulation — is exactly one period

@@ -59,7 +59,6 @@ class Program(Scanned):
         self.mass_estimate_kg: float | None = None
         self._weight_N = self.mass_kg * cfg.plant.gravity_m_s2
         self._per_ea = 1.0 / cfg.cable.ea_N
-        self._scan_no = 0  # scans taken: the key of what is worked out once per scan
         self._taut_key: tuple[TaskState, int] | None = None
         self._taut_now: tuple[int, ...] = ()
 
@@ -178,9 +177,9 @@ class Program(Scanned):
 
     def taut_cables(self) -> tuple[int, ...]:
         """The cables the present state relies on being taut (checked for slack). A state's `taut` reads
-        the estimator only, so it is worked out once per scan and state (the slack and slip monitors and
-        the controller's Jacobian all ask)."""
-        key = (self.fsm.state, self._scan_no)
+        the estimator only, so it is worked out once per estimator update and state (the slack and slip
+        monitors and the controller's Jacobian all ask)."""
+        key = (self.fsm.state, self.est.updates)
         if key != self._taut_key:
             spec = self.specs.get(self.fsm.state)
             self._taut_now = spec.taut() if spec is not None else ()
@@ -225,7 +224,6 @@ class Program(Scanned):
     def scan(self, img: InputImage) -> OutputImage:
         est = self.est
         est.update(img)
-        self._scan_no += 1
         t = img.t_s
         state = self.fsm.state
         if state == TaskState.FAULT:

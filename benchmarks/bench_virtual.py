@@ -35,8 +35,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--period", type=float, default=0.001, help="scan period [s]")
     ap.add_argument("--realtime", action="store_true", help="scan.realtime on (SCHED_FIFO, pinned, spin)")
+    ap.add_argument("--two-round-trips", action="store_true",
+                    help="cell.ads.sum_read_write false: a sum write and a sum read per scan")
     args = ap.parse_args()
-    cfg = load_config(overrides=[f"scan.realtime={'true' if args.realtime else 'false'}"])
+    cfg = load_config(overrides=[f"scan.realtime={'true' if args.realtime else 'false'}",
+                                 f"cell.ads.sum_read_write={'false' if args.two_round_trips else 'true'}"])
     cfg = load_config_from_tree(cfg, {"scan": {"period_s": args.period}})
     target = VirtualCellTarget(cfg, default_fmu(), profile=True)
     target.start()
@@ -48,9 +51,12 @@ def main() -> None:
     finally:
         target.close()
     share = 100 * st.overruns / max(1, st.scans)
-    print(f"virtual cell, scan {args.period * 1e3:g} ms{', scan.realtime' if args.realtime else ''}: "
+    mode = "two ADS round trips" if args.two_round_trips else "one ADS sum read-write"
+    print(f"virtual cell, scan {args.period * 1e3:g} ms, {mode}{', scan.realtime' if args.realtime else ''}: "
           f"ended in {program.state.name}, {st.scans} scans, overruns {st.overruns} ({share:.1f} %) "
-          f"[goal: completes, ≤ 1 %: {'met' if program.completed and share <= 1 else 'not met'}]")
+          f"[goal: completes, ≤ 1 %: {'met' if program.completed and share <= 1 else 'not met'}]"
+          + (f"; fault {program.fault.kind} at t = {program.fault.t_s:.3f} s in {program.fault.state.name.lower()}"
+             if program.fault is not None else ""))
     late = [x / 1e9 for x in st.lateness_ns]
     print(f"  lateness p50 {pct_us(late, 50):.1f} us, p99 {pct_us(late, 99):.1f} us")
     assert target.profile is not None

@@ -34,6 +34,8 @@ cell:
                                    # answers in < 1 ms; the margin is for the cell PC's scheduling)
     watchdog_s: 0.050              # [s] the PLC program's heartbeat watchdog: no new nHeartbeat this long
                                    # → drive disabled, coils off (set the same value in the PLC's GVL)
+    sum_read_write: true           # one ADS sum read-write per scan (outputs and feedback, TwinCAT 2.11+);
+                                   # false: a sum write and a sum read (two round trips)
     variables:                     # PLC symbol names exactly as in the TwinCAT project (case matters for
                                    # some tools, not for ADS). The PLC converts to SI at the motor shaft.
       enable: GVL_Cell.bTopEnable               # BOOL  out: drive enable (MC_Power.Enable)

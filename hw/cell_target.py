@@ -62,6 +62,7 @@ class CellTarget(Target):
         self._can_log: CanLog | None = None
         self._t0 = 0.0
         self._ads_fb = AdsFeedback(0.0, 0.0, 0.0, 0.0, 0.0, False, False, (True, True, True))
+        self._exchanged: float | None = None  # when the last exchange read the ADS feedback (target time)
         self.fault = FaultCode.NONE  # the first communication fault, latched
         self.fault_t_s: float | None = None
         self.profile: dict[str, list[float]] | None = (
@@ -152,11 +153,15 @@ class CellTarget(Target):
         c1 = time.perf_counter()
         t = time.monotonic() - self._t0
         ads_age = 0.0
-        try:
-            self._ads_fb = self._ads.read()
-        except AdsLost:
-            self._latch(FaultCode.ADS_LOST, t)
-            ads_age = float("inf")
+        if self._exchanged is not None:  # the last scan's exchange read it, after writing its outputs
+            ads_age = t - self._exchanged
+            self._exchanged = None
+        else:
+            try:
+                self._ads_fb = self._ads.read()
+            except AdsLost:
+                self._latch(FaultCode.ADS_LOST, t)
+                ads_age = float("inf")
         c2 = time.perf_counter()
         cam = self._camera.poll()
         c3 = time.perf_counter()
@@ -189,9 +194,17 @@ class CellTarget(Target):
         c1 = time.perf_counter()
         if self._vesc.bus_error:
             self._latch(FaultCode.CAN_LOST, time.monotonic() - self._t0)
+        coils = (out.top.brake_coil, out.left.brake_coil, out.right.brake_coil)
         try:
-            self._ads.write(out.top, (out.top.brake_coil, out.left.brake_coil, out.right.brake_coil))
+            if self._ads.one_round_trip:
+                # outputs written and the feedback read in one round trip (a fieldbus cycle's
+                # process-image exchange); the next scan's image takes that feedback, its age counted
+                self._ads_fb = self._ads.exchange(out.top, coils)
+                self._exchanged = time.monotonic() - self._t0
+            else:
+                self._ads.write(out.top, coils)
         except AdsLost:
+            self._exchanged = None
             self._latch(FaultCode.ADS_LOST, time.monotonic() - self._t0)
         if self.profile is not None:
             self.profile["vesc_write"].append(c1 - c0)

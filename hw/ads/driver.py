@@ -2,13 +2,16 @@
 
 The TwinCAT PLC exposes the axis as plain PLC variables in SI units at the motor shaft, positive
 reeling the cable in (the PLC program does the NC/drive scaling and sign), named in
-config/cell.yaml `cell.ads.variables`. Per scan there is exactly one ADS sum read (all feedback:
-position, velocity, current, voltage, power, drive error, watchdog state, three brake feedback
-inputs) and one ADS sum write (enable, mode, velocity and current setpoints, the three brake coil
-outputs and a heartbeat counter the PLC's watchdog checks). Symbol information is fetched by name
-once in `open()` (pyads' adsGetSymbolInfo), so scans cost one round trip each; the two sum requests
-are the ones pyads' read_list_by_name/write_list_by_name send, built once and sent through pyads'
-AdsLib call (`_SumRequest`), because rebuilding them per call costs a tenth of a 1 ms scan.
+config/cell.yaml `cell.ads.variables`. Per scan there is one round trip (DESIGN.md): an ADS sum
+read-write (`exchange`, ADSIGRP_SUMUP_READWRITE) that writes the outputs (enable, mode, velocity and
+current setpoints, the three brake coil outputs and a heartbeat counter the PLC's watchdog checks)
+and reads all feedback (position, velocity, current, voltage, power, drive error, watchdog state,
+three brake feedback inputs) — the process-image exchange of a fieldbus cycle. For a server without
+the sum read-write (pyads' test server) `cell.ads.sum_read_write: false` sends one sum write and one
+sum read instead. Symbol information is fetched by name once in `open()` (pyads' adsGetSymbolInfo); the
+sum requests are the ones pyads' read_list_by_name/write_list_by_name send, built once and sent
+through pyads' AdsLib call (`_SumRequest`, `_SumExchange`), because rebuilding them per call costs a
+tenth of a 1 ms scan.
 
 A failed round trip (timeout or a dropped connection) latches `lost`: the driver stops talking
 (no 20 ms timeout per scan) and reports ADS_LOST. The PLC's own watchdog then disables the drive
@@ -31,6 +34,7 @@ from pyads.pyads_ex import adsGetSymbolInfo
 from plc.config.schema import AdsLink
 from plc.core.images import DriveMode, MotorCommand
 
+ADSIGRP_SUMUP_READWRITE = 0xF082  # ADS sum read-write (Beckhoff Infosys; pyads has no constant for it)
 ADS_ERRORS = (pyads.ADSError, OSError, KeyError)  # KeyError: pyads' error-code table on odd codes
 _T = TypeVar("_T")
 
@@ -61,40 +65,36 @@ _ADST_CODES = {
 }
 
 
-class _SumRequest:
-    """One preallocated ADS sum request (SUMUP_READ or SUMUP_WRITE) over fixed symbols.
+def _data_struct(infos: list[structs.SAdsSymbolEntry], names: list[str]) -> struct.Struct:
+    """The packed layout of the variables' values, from their symbol information."""
+    codes = []
+    for name, info in zip(names, infos, strict=True):
+        code = _ADST_CODES.get(info.dataType)
+        if code is None or struct.calcsize("<" + code) != info.size:
+            raise AdsLost(f"{name}: unsupported ADS type {info.dataType} ({info.symbol_type}, "
+                          f"{info.size} bytes)")
+        codes.append(code)
+    return struct.Struct("<" + "".join(codes))
 
-    pyads' read_list_by_name/write_list_by_name send exactly these requests but rebuild every ctypes
-    buffer, dict and error table lookup per call (≈ 45 µs each here, a tenth of the scan); this
-    sends the same bytes from buffers built once, through the same AdsLib call."""
 
-    def __init__(self, group: int, infos: list[structs.SAdsSymbolEntry], names: list[str]):
-        n = len(infos)
-        codes = []
-        for name, info in zip(names, infos, strict=True):
-            code = _ADST_CODES.get(info.dataType)
-            if code is None or struct.calcsize("<" + code) != info.size:
-                raise AdsLost(f"{name}: unsupported ADS type {info.dataType} ({info.symbol_type}, "
-                              f"{info.size} bytes)")
-            codes.append(code)
+def _feedback(vals: tuple) -> AdsFeedback:
+    """The feedback variables' values (TwinCatAds.read_names order) as the image's record."""
+    return AdsFeedback(float(vals[0]), float(vals[1]), float(vals[2]), float(vals[3]), float(vals[4]),
+                       bool(vals[5]), bool(vals[6]), (bool(vals[7]), bool(vals[8]), bool(vals[9])))
+
+
+class _SumCall:
+    """The one AdsLib call of a preallocated sum request: its buffers and the call's arguments after
+    port and address built once, not per scan."""
+
+    def __init__(self, group: int, n: int, wbuf: bytearray, rbuf: bytearray, header_len: int):
         self.group, self.n = group, n
-        self.data = struct.Struct("<" + "".join(codes))
-        self.results = struct.Struct(f"<{n}I")
-        header = struct.pack("<" + "III" * n, *(v for i in infos for v in (i.iGroup, i.iOffs, i.size)))
-        if group == constants.ADSIGRP_SUMUP_READ:
-            self.wbuf = bytearray(header)
-            self.rbuf = bytearray(4 * n + self.data.size)
-        else:
-            self.wbuf = bytearray(header) + bytearray(self.data.size)
-            self.rbuf = bytearray(4 * n)
-        self._w = (ctypes.c_ubyte * len(self.wbuf)).from_buffer(self.wbuf)
-        self._r = (ctypes.c_ubyte * len(self.rbuf)).from_buffer(self.rbuf)
-        self._header_len = len(header)
+        self.wbuf, self.rbuf, self._header_len = wbuf, rbuf, header_len
+        self._w = (ctypes.c_ubyte * len(wbuf)).from_buffer(wbuf)
+        self._r = (ctypes.c_ubyte * len(rbuf)).from_buffer(rbuf)
         self._nread = ctypes.c_ulong()
-        # the call's arguments after port and address never change: built once, not per scan
-        self._args = (ctypes.c_ulong(self.group), ctypes.c_ulong(self.n), ctypes.c_ulong(len(self.rbuf)),
-                      ctypes.byref(self._r), ctypes.c_ulong(len(self.wbuf)), ctypes.byref(self._w),
-                      ctypes.byref(self._nread))
+        self._args = (ctypes.c_ulong(group), ctypes.c_ulong(n), ctypes.c_ulong(len(rbuf)), ctypes.byref(self._r),
+                      ctypes.c_ulong(len(wbuf)), ctypes.byref(self._w), ctypes.byref(self._nread))
 
     def __call__(self, dll, port: int, addr: ctypes._Pointer[structs.SAmsAddr]) -> str | None:
         """One round trip; None when every sub-request succeeded, else the first error's text."""
@@ -103,6 +103,31 @@ class _SumRequest:
             raise pyads.ADSError(err)
         if self._nread.value != len(self.rbuf):
             return f"short sum response ({self._nread.value} of {len(self.rbuf)} bytes)"
+        return self._problem()
+
+    def _problem(self) -> str | None:
+        raise NotImplementedError
+
+
+class _SumRequest(_SumCall):
+    """One preallocated ADS sum request (SUMUP_READ or SUMUP_WRITE) over fixed symbols.
+
+    pyads' read_list_by_name/write_list_by_name send exactly these requests but rebuild every ctypes
+    buffer, dict and error table lookup per call (≈ 45 µs each here, a tenth of the scan); this
+    sends the same bytes from buffers built once, through the same AdsLib call."""
+
+    def __init__(self, group: int, infos: list[structs.SAdsSymbolEntry], names: list[str]):
+        n = len(infos)
+        self.data = _data_struct(infos, names)
+        self.results = struct.Struct(f"<{n}I")
+        header = struct.pack("<" + "III" * n, *(v for i in infos for v in (i.iGroup, i.iOffs, i.size)))
+        if group == constants.ADSIGRP_SUMUP_READ:
+            wbuf, rbuf = bytearray(header), bytearray(4 * n + self.data.size)
+        else:
+            wbuf, rbuf = bytearray(header) + bytearray(self.data.size), bytearray(4 * n)
+        super().__init__(group, n, wbuf, rbuf, len(header))
+
+    def _problem(self) -> str | None:
         results = self.results.unpack_from(self.rbuf, 0)
         if any(results):
             code = next(r for r in results if r)
@@ -114,6 +139,41 @@ class _SumRequest:
 
     def pack(self, *values) -> None:
         self.data.pack_into(self.wbuf, self._header_len, *values)
+
+
+class _SumExchange(_SumCall):
+    """One ADS sum read-write (ADSIGRP_SUMUP_READWRITE, 0xF082): the outputs written and the
+    feedback read in one round trip. TwinCAT works through the sub-requests in order, so the write
+    sub-requests go first and the feedback read is the PLC's state after them. The response is
+    n × (result, length) and then the read data."""
+
+    def __init__(self, writes: list[structs.SAdsSymbolEntry], write_names: list[str],
+                 reads: list[structs.SAdsSymbolEntry], read_names: list[str]):
+        n = len(writes) + len(reads)
+        self.wdata = _data_struct(writes, write_names)
+        self.rdata = _data_struct(reads, read_names)
+        subs = [(i.iGroup, i.iOffs, 0, i.size) for i in writes] + [(i.iGroup, i.iOffs, i.size, 0) for i in reads]
+        header = struct.pack("<" + "IIII" * n, *(v for sub in subs for v in sub))
+        self.results = struct.Struct(f"<{2 * n}I")
+        self._lengths = tuple(sub[2] for sub in subs)  # what each sub-request must answer with
+        super().__init__(ADSIGRP_SUMUP_READWRITE, n, bytearray(header) + bytearray(self.wdata.size),
+                         bytearray(8 * n + self.rdata.size), len(header))
+
+    def _problem(self) -> str | None:
+        pairs = self.results.unpack_from(self.rbuf, 0)
+        for k in range(self.n):
+            code, length = pairs[2 * k], pairs[2 * k + 1]
+            if code:
+                return f"ADS error {code}: {ERROR_CODES.get(code, 'unknown')}"
+            if length != self._lengths[k]:
+                return f"sum sub-request {k} answered {length} bytes, not {self._lengths[k]}"
+        return None
+
+    def values(self) -> tuple:
+        return self.rdata.unpack_from(self.rbuf, 8 * self.n)
+
+    def pack(self, *values) -> None:
+        self.wdata.pack_into(self.wbuf, self._header_len, *values)
 
 
 class _NotBuilt(_SumRequest):
@@ -145,6 +205,7 @@ class TwinCatAds:
         self._conn: pyads.Connection | None = None
         self._sum_read: _SumRequest = _NOT_BUILT  # built by open()
         self._sum_write: _SumRequest = _NOT_BUILT
+        self._sum_exchange: _SumExchange | None = None  # the sum read-write, where the server does it
         self._port = 0  # pyads' local AMS port of the open connection
         self._addr: ctypes._Pointer[structs.SAmsAddr] | None = None
         self._heartbeat = 0
@@ -174,6 +235,10 @@ class TwinCatAds:
             self._addr = ctypes.pointer(adr.amsAddrStruct())
             self.read()
             self.write(MotorCommand(), (False, False, False))
+            if self.link.sum_read_write:
+                self._sum_exchange = _SumExchange([infos[n] for n in self.write_names], self.write_names,
+                                                  [infos[n] for n in self.read_names], self.read_names)
+                self.exchange(MotorCommand(), (False, False, False))  # a server without it fails here, at open
         except pyads.ADSError as exc:
             self.close()
             raise AdsLost(str(exc)) from exc
@@ -181,23 +246,40 @@ class TwinCatAds:
             self.close()
             raise
 
+    @property
+    def one_round_trip(self) -> bool:
+        """The server does the sum read-write: `exchange` is one round trip."""
+        return self._sum_exchange is not None
+
+    def exchange(self, top: MotorCommand, coils: tuple[bool, bool, bool]) -> AdsFeedback:
+        """Write the outputs and read the feedback: one sum read-write where the server does it
+        (DESIGN: one round trip per scan), else the sum write and then the sum read."""
+        req = self._sum_exchange
+        if req is None:
+            self.write(top, coils)
+            return self.read()
+        self._pack_outputs(req, top, coils)
+        self._check(self._round_trip(req, _ads_dll, self._port, self._addr), "exchanging")
+        return _feedback(req.values())
+
     def read(self) -> AdsFeedback:
         """One sum read (ADSIGRP_SUMUP_READ) of all feedback variables."""
         req = self._sum_read
         self._check(self._round_trip(req, _ads_dll, self._port, self._addr), "reading")
-        vals = req.values()
-        return AdsFeedback(float(vals[0]), float(vals[1]), float(vals[2]), float(vals[3]), float(vals[4]),
-                           bool(vals[5]), bool(vals[6]), (bool(vals[7]), bool(vals[8]), bool(vals[9])))
+        return _feedback(req.values())
 
-    def write(self, top: MotorCommand, coils: tuple[bool, bool, bool]) -> None:
-        """One sum write (ADSIGRP_SUMUP_WRITE): setpoints, coils and the watchdog heartbeat."""
+    def _pack_outputs(self, req: _SumRequest | _SumExchange, top: MotorCommand, coils: tuple[bool, bool, bool]) -> None:
         self._heartbeat = (self._heartbeat + 1) & 0xFFFFFFFF  # UDINT; the PLC only checks for change
         mode = top.mode
-        req = self._sum_write
         req.pack(mode != DriveMode.DISABLED, int(mode),
                  float(top.speed_set_rad_s) if mode == DriveMode.VELOCITY else 0.0,
                  float(top.current_set_A) if mode == DriveMode.CURRENT else 0.0,
                  bool(coils[0]), bool(coils[1]), bool(coils[2]), self._heartbeat)
+
+    def write(self, top: MotorCommand, coils: tuple[bool, bool, bool]) -> None:
+        """One sum write (ADSIGRP_SUMUP_WRITE): setpoints, coils and the watchdog heartbeat."""
+        req = self._sum_write
+        self._pack_outputs(req, top, coils)
         self._check(self._round_trip(req, _ads_dll, self._port, self._addr), "writing")
 
     def _check(self, problem: str | None, what: str) -> None:
@@ -214,6 +296,7 @@ class TwinCatAds:
             pass
 
     def close(self) -> None:
+        self._sum_exchange = None
         if self._conn is not None:
             try:
                 self._conn.close()

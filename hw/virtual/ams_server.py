@@ -15,8 +15,9 @@ Served (AMS/TCP on port 48898, little endian, as in Beckhoff's ADS specification
 |---|---|---|
 | 9 ReadWrite | 0xF009 SYM_INFOBYNAMEEX | symbol entry (pyads' get_symbol_info, done once per variable) |
 | 9 ReadWrite | 0xF003 SYM_HNDBYNAME | handle of a symbol |
-| 9 ReadWrite | 0xF080 SUMUP_READ | n × (group, offset, size) → n results + data (one scan's read) |
-| 9 ReadWrite | 0xF081 SUMUP_WRITE | n × (group, offset, size) + data → n results (one scan's write) |
+| 9 ReadWrite | 0xF080 SUMUP_READ | n × (group, offset, size) → n results + data |
+| 9 ReadWrite | 0xF081 SUMUP_WRITE | n × (group, offset, size) + data → n results |
+| 9 ReadWrite | 0xF082 SUMUP_READWRITE | n × (group, offset, rlen, wlen) + data → n × (result, length) + data |
 | 2 Read / 3 Write | a variable's group/offset, 0xF005 SYM_VALBYHND | single variable |
 | 3 Write | 0xF006 SYM_RELEASEHND | no-op |
 | 1 ReadDeviceInfo, 4 ReadState | | fixed answers (RUN) |
@@ -39,7 +40,7 @@ ADS_TCP_PORT = 48898
 
 CMD_READ_DEVICE_INFO, CMD_READ, CMD_WRITE, CMD_READ_STATE, CMD_READ_WRITE = 1, 2, 3, 4, 9
 IGRP_SYM_HNDBYNAME, IGRP_SYM_VALBYHND, IGRP_SYM_RELEASEHND = 0xF003, 0xF005, 0xF006
-IGRP_SYM_INFOBYNAMEEX, IGRP_SUMUP_READ, IGRP_SUMUP_WRITE = 0xF009, 0xF080, 0xF081
+IGRP_SYM_INFOBYNAMEEX, IGRP_SUMUP_READ, IGRP_SUMUP_WRITE, IGRP_SUMUP_READWRITE = 0xF009, 0xF080, 0xF081, 0xF082
 IGRP_PLC_DATA = 0x4040  # TwinCAT 3's PLC data area, where GVL variables live
 ERR_NONE, ERR_SRV_NOT_SUPP, ERR_INVALID_GRP, ERR_INVALID_OFFSET = 0, 0x701, 0x702, 0x703
 ERR_INVALID_SIZE, ERR_SYMBOL_NOT_FOUND = 0x705, 0x710
@@ -52,6 +53,7 @@ _U32X2 = struct.Struct("<II")
 _RW_REQ = struct.Struct("<IIII")  # group, offset, read length, write length
 _RW_REQ3 = struct.Struct("<III")  # group, offset, length
 _SUB = struct.Struct("<III")  # one sum sub-request: group, offset, size
+_SUB_RW = struct.Struct("<IIII")  # one sum read-write sub-request: group, offset, read length, write length
 _SYM_ENTRY = struct.Struct("<IIIIIIHHH")
 MAX_FRAME = 1 << 16  # pyads never sends more; a larger length means a broken stream
 
@@ -97,6 +99,7 @@ class AmsServer:
         self._by_handle: dict[int, AmsVariable] = {}
         self._sum_read_cache: dict[bytes, tuple[list[AmsVariable], int]] = {}
         self._sum_write_cache: dict[bytes, list[AmsVariable]] = {}
+        self._sum_rw_cache: dict[bytes, list[tuple[AmsVariable | None, int, int]]] = {}
         self._next_offset = 0
         self._listener: socket.socket | None = None
         self._sel: selectors.BaseSelector | None = None
@@ -111,6 +114,7 @@ class AmsServer:
         self._by_handle.clear()
         self._sum_read_cache.clear()
         self._sum_write_cache.clear()
+        self._sum_rw_cache.clear()
         self._next_offset = 0
 
     def add_variable(self, name: str, value: bytes, ads_type: int, symbol_type: str) -> AmsVariable:
@@ -254,6 +258,8 @@ class AmsServer:
             return self._sum_read(offset, wdata)
         if group == IGRP_SUMUP_WRITE:
             return self._sum_write(offset, wdata)
+        if group == IGRP_SUMUP_READWRITE:
+            return self._sum_read_write(offset, wdata)
         if group in (IGRP_SYM_INFOBYNAMEEX, IGRP_SYM_HNDBYNAME):
             var = self._by_name.get(wdata.rstrip(b"\0").decode(errors="replace").upper())
             if var is None:
@@ -315,6 +321,33 @@ class AmsServer:
             var.value = wdata[pos:pos + size]
             pos += size
         return _U32X2.pack(ERR_NONE, 4 * n) + bytes(4 * n)
+
+    def _sum_read_write(self, n: int, wdata: bytes) -> bytes:
+        """Each sub-request in order: its write data stored, then its read length of the value
+        answered (TwinCAT's order, so the writes ahead of a read are seen by it)."""
+        head = wdata[:16 * n]
+        plan = self._sum_rw_cache.get(head)
+        if plan is None:
+            subs = [_SUB_RW.unpack_from(wdata, 16 * k) for k in range(n)]
+            plan = [(self._lookup(g, o), rlen, wlen) for g, o, rlen, wlen in subs]
+            if all(v is not None and rlen in (0, len(v.value)) and wlen in (0, len(v.value)) for v, rlen, wlen in plan):
+                self._sum_rw_cache[head] = plan
+        pos = 16 * n
+        pairs: list[int] = []
+        chunks: list[bytes] = []
+        for var, rlen, wlen in plan:
+            if var is None or (rlen and rlen != len(var.value)) or (wlen and wlen != len(var.value)):
+                pairs += (ERR_SYMBOL_NOT_FOUND if var is None else ERR_INVALID_SIZE, 0)
+                pos += wlen
+                continue
+            if wlen:
+                var.value = wdata[pos:pos + wlen]
+                pos += wlen
+            pairs += (ERR_NONE, rlen)
+            if rlen:
+                chunks.append(var.value)
+        data = struct.pack(f"<{2 * n}I", *pairs) + b"".join(chunks)
+        return _U32X2.pack(ERR_NONE, len(data)) + data
 
     def _read(self, p: memoryview) -> bytes:
         group, offset, length = _RW_REQ3.unpack_from(p, 0)

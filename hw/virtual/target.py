@@ -34,7 +34,10 @@ class VirtualCellTarget(CellTarget):
                  profile: bool = False, ads_backend: str = "ams"):
         """`fmu_path`: the built plant FMU; `io` defaults to virtual_io(cfg.cell). `ads_backend`: the
         rig's ADS server ("ams": the lean one; "pyads": pyads' test server, to compare)."""
-        super().__init__(cfg, io or virtual_io(cfg.cell), can_log=can_log, profile=profile)
+        io = io or virtual_io(cfg.cell)
+        if ads_backend == "pyads":  # pyads' test server has no sum read-write: two round trips a scan
+            io = io.model_copy(update={"ads": io.ads.model_copy(update={"sum_read_write": False})})
+        super().__init__(cfg, io, can_log=can_log, profile=profile)
         self._fmu_path = fmu_path
         self._ads_backend = ads_backend
         self.virtual: VirtualCell | None = None

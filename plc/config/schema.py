@@ -403,6 +403,9 @@ class AdsLink(_Frozen):
     port: Annotated[int, Field(ge=1, le=65535)] = 851
     timeout_ms: Annotated[int, Field(ge=1, le=5000)] = 50
     watchdog_s: Pos = 0.050
+    # one ADS sum read-write per scan (ADSIGRP_SUMUP_READWRITE, TwinCAT 2.11 and later); false: a sum
+    # write and a sum read (two round trips), for a server without it such as pyads' test server
+    sum_read_write: bool = True
     variables: AdsVariables = AdsVariables()
 
 

@@ -31,7 +31,9 @@ def cfg():
 
 @pytest.fixture
 def twincat(ads_server, cfg):
-    link = cfg.cell.ads.model_copy(update={"ams_net_id": "127.0.0.1.1.1", "ip_address": "127.0.0.1"})
+    # pyads' test server has no sum read-write (0xF082): the driver's two-round-trip mode
+    link = cfg.cell.ads.model_copy(update={"ams_net_id": "127.0.0.1.1.1", "ip_address": "127.0.0.1",
+                                           "sum_read_write": False})
     plc = TwinCatEmulator(ads_server, link.variables, watchdog_s=0.05)
     plc.install()
     drv = TwinCatAds(link)

@@ -165,6 +165,26 @@ def test_ams_server_serves_pyads_sum_read_write(ams, cfg):
         conn.close()
 
 
+def test_one_sum_read_write_writes_the_outputs_and_reads_the_feedback_in_one_round_trip(ams, cfg):
+    """The scan's exchange (ADSIGRP_SUMUP_READWRITE): the outputs reach the PLC's variables and the
+    feedback comes back, in one request; the writes go first (a written variable reads back changed)."""
+    srv, plc = ams
+    drv = TwinCatAds(virtual_io(cfg.cell).ads)
+    drv.open()
+    try:
+        assert drv.one_round_trip
+        plc.publish(1.25, -3.5, 0.75, 48.0, (False, True, False), power_W=40.0)
+        n0 = srv.requests
+        fb = drv.exchange(MotorCommand(DriveMode.CURRENT, current_set_A=-1.5), (True, True, False))
+        assert srv.requests == n0 + 1
+        assert (fb.angle_rad, fb.speed_rad_s, fb.current_A, fb.voltage_V, fb.power_W) == (1.25, -3.5, 0.75, 48.0, 40.0)
+        assert fb.brake_engaged == (False, True, False)
+        top, coils = plc.commands(1.0)
+        assert top == MotorCommand(DriveMode.CURRENT, current_set_A=-1.5) and coils == (True, True, False)
+    finally:
+        drv.close()
+
+
 def test_ams_server_dropped_clients_are_ads_lost(ams, cfg):
     srv, _ = ams
     drv = TwinCatAds(virtual_io(cfg.cell).ads)
@@ -299,7 +319,8 @@ def test_virtual_cell_completes_the_default_task_like_the_fmu_target(cfg, tmp_pa
     assert math.isclose(e_virt, e_fmu, rel_tol=0.10), (e_virt, e_fmu)
     io = virt["io"]
     assert all(io[k] > 0 for k in ("can_tx", "can_rx", "ads_round_trips", "camera_frames")), io
-    assert io["ads_round_trips"] >= 2 * virt["scans"]  # one sum read + one sum write per scan
+    # one sum read-write per scan, plus open()'s symbol lookups and the first scan's read
+    assert virt["scans"] <= io["ads_round_trips"] <= virt["scans"] + 40, (io, virt["scans"])
     lines = can_log.read_text().splitlines()
     assert len(lines) >= io["can_tx"] + io["can_rx"]
     stamp, channel, frame = lines[0][:-2].split(" ")  # "(1700000000.123456) cablecell-… 0000010B#…"

@@ -130,31 +130,31 @@ class Program(Scanned):
         self.tension_A = scaled_current(motor, c.tension_current_A, scale)
         self.swing_tension_A = scaled_current(motor, c.swing_tension_current_A, scale)
 
-    def expected_tensions_N(self, taut: tuple[int, ...]) -> tuple[float, ...]:
-        """The tension each taut cable should carry for the believed mass: the statics of two taut cables
-        (the box moving slowly), or on one cable the pendulum's m·(g·u_y + v²/L)."""
-        e, geo = self.est, self.geo
-        if len(taut) == 1:
-            ux, uy, length = geo.unit(taut[0], e.x, e.y)
+    def expected_tensions_N(self, units: list[tuple[float, float, float]]) -> tuple[float, ...]:
+        """The tension each taut cable should carry for the believed mass, from the cables' (ux, uy, length)
+        (Geometry.unit): the statics of two taut cables (the box moving slowly), or on one cable the
+        pendulum's m·(g·u_y + v²/L)."""
+        e = self.est
+        if len(units) == 1:
+            _, uy, length = units[0]
             return (self.mass_kg * (self.cfg.plant.gravity_m_s2 * uy + (e.vx * e.vx + e.vy * e.vy) / length),)
-        if len(taut) == 2:
-            ax, ay, _ = geo.unit(taut[0], e.x, e.y)
-            bx, by, _ = geo.unit(taut[1], e.x, e.y)
+        if len(units) == 2:
+            (ax, ay, _), (bx, by, _) = units
             det = ax * by - bx * ay
             if abs(det) > 1e-6:
                 w = self._weight_N
                 return (max(-bx * w / det, 0.0), max(ax * w / det, 0.0))
-        return tuple(0.0 for _ in taut)
+        return tuple(0.0 for _ in units)
 
     def slack_beyond_stretch_m(self) -> float:
         """The slack monitor's signal: |encoder length − camera distance + T̂·L/EA| on the taut cables."""
         taut = self.taut_cables()
         if not taut:
             return 0.0
-        e, length, per_ea = self.est, self.geo.length, self._per_ea
+        e, unit, per_ea = self.est, self.geo.unit, self._per_ea
+        units = [unit(k, e.x, e.y) for k in taut]  # the camera distance is each unit vector's length
         worst = 0.0
-        for k, t in zip(taut, self.expected_tensions_N(taut), strict=True):
-            lk = length(k, e.x, e.y)  # Estimator.slack_m's distance, worked out once for both terms
+        for k, (_, _, lk), t in zip(taut, units, self.expected_tensions_N(units), strict=True):
             v = abs(e.length[k] - lk + t * lk * per_ea)
             if v > worst:
                 worst = v

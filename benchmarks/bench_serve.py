@@ -40,7 +40,7 @@ from plc.line.packml import Command, State  # noqa: E402
 from plc.line.registers import HR_LINE_HEARTBEAT, IR_COUNT, IR_STATE  # noqa: E402
 from plc.record.energy import EnergyMeter  # noqa: E402
 from plc.record.trace import TraceWriter  # noqa: E402
-from plc.runtime.scan import RealtimeMode, ScanRuntime, ScanStats  # noqa: E402
+from plc.runtime.scan import ScanRuntime, ScanStats  # noqa: E402
 
 UNIT = 1
 
@@ -71,7 +71,7 @@ def bare_runtime(cfg: CellConfig, seconds: float) -> ScanStats:
     try:
         rt = ScanRuntime(target, make_program(cfg, "swing"), EnergyMeter(cfg), TraceWriter(None, (), 1.0),
                          cfg.scan.period_s, pace=1.0, watchdog_overruns=10**9,
-                         realtime_mode=RealtimeMode.of(cfg.scan))
+                         scan_config=cfg.scan)
         rt.run(lambda p: p.finished, max_time_s=seconds)
         return rt.stats
     finally:

@@ -23,7 +23,7 @@ from plc.record.files import write_json_atomic, write_text_atomic
 from plc.record.summary import build_summary, energy_table
 from plc.record.trace import TraceWriter
 from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injections
-from plc.runtime.scan import RealtimeMode, ScanRuntime, ScanStats
+from plc.runtime.scan import ScanRuntime, ScanStats
 from plc.studies.executors import Executor
 
 POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held
@@ -126,7 +126,7 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
         bar = Progress(f"{controller}/{target.name}", meter) if progress else None
         runtime = ScanRuntime(target, program, meter, trace, cfg.scan.period_s,
                               watchdog_overruns=cfg.scan.watchdog_overruns, hooks=[injector], progress=bar,
-                              realtime_mode=RealtimeMode.of(cfg.scan))
+                              scan_config=cfg.scan)
         fault_seen: list[float] = []
         start_time_utc = datetime.now(UTC).isoformat(timespec="microseconds")  # lines up CAN logs; not in the trace
 

@@ -45,7 +45,7 @@ from plc.line.record import ProductionRecord, check_writable
 from plc.line.server_process import ServerOptions
 from plc.record.energy import EnergyMeter
 from plc.runtime.inject import InjectError, Injection, parse_injections
-from plc.runtime.scan import RealtimeMode, ScanRuntime, ScanStats
+from plc.runtime.scan import ScanRuntime, ScanStats
 
 log = logging.getLogger(__name__)
 
@@ -195,7 +195,7 @@ class ServeApp:
         # The program slot holds the PackML cell; meter and trace are swapped per cycle.
         self.runtime = ScanRuntime(self.target, self.cell, EnergyMeter(cfg), NullTrace(),
                                    cfg.scan.period_s, pace=opts.pace, watchdog_overruns=cfg.scan.watchdog_overruns,
-                                   realtime_mode=RealtimeMode.of(cfg.scan))
+                                   scan_config=cfg.scan)
         self.runtime.stats = _bounded_stats(self.link)
         self.cell.runtime = self.runtime
         self._spawn_line()

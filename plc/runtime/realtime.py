@@ -20,6 +20,8 @@ import logging
 import os
 from dataclasses import dataclass
 
+from plc.config.schema import Scan
+
 log = logging.getLogger(__name__)
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
@@ -40,8 +42,9 @@ def _libc() -> ctypes.CDLL:
     return ctypes.CDLL(None, use_errno=True)
 
 
-def enter(priority: int, cpu: int | None, spin_s: float) -> Realtime | None:
-    """Apply the real-time mode to the calling thread; None (and one warning) where it is not allowed."""
+def enter(scan: Scan) -> Realtime | None:
+    """Apply scan.realtime_* to the calling thread; None (and one warning) where it is not allowed."""
+    priority, cpu, spin_s = scan.realtime_priority, scan.realtime_cpu, scan.spin_s
     if not hasattr(os, "sched_setscheduler"):
         log.warning("scan.realtime: not available on this platform; running the plain paced scan")
         return None

@@ -37,20 +37,6 @@ class Trace(Protocol):
     def record(self, img: InputImage, out: OutputImage, state: int, monitor: int, truth: tuple) -> None: ...
 
 
-@dataclass(frozen=True)
-class RealtimeMode:
-    """scan.realtime's settings (plc.runtime.realtime)."""
-
-    priority: int = 80
-    cpu: int | None = None
-    spin_s: float = 0.0002
-
-    @staticmethod
-    def of(scan: Scan) -> RealtimeMode | None:
-        """The mode a config asks for: None unless scan.realtime."""
-        return RealtimeMode(scan.realtime_priority, scan.realtime_cpu, scan.spin_s) if scan.realtime else None
-
-
 @dataclass
 class ScanStats:
     scans: int = 0
@@ -69,7 +55,7 @@ class ScanRuntime:
                  period_s: float, pace: float | None = None, watchdog_overruns: int = 5,
                  hooks: list[Callable[[float], None]] | None = None,
                  progress: Callable[[float, Scanned], None] | None = None,
-                 realtime_mode: RealtimeMode | None = None):
+                 scan_config: Scan | None = None):
         self.target = target
         self.program = program
         self.meter = meter
@@ -79,7 +65,8 @@ class ScanRuntime:
         self.watchdog_overruns = watchdog_overruns
         self.hooks = hooks or []  # called with t at the start of each scan (fault injection, line I/O)
         self.progress = progress
-        self.realtime_mode = realtime_mode  # paced runs only: SCHED_FIFO, pinned CPU, mlockall, final spin
+        # its scan.realtime applies to paced runs: SCHED_FIFO, pinned CPU, mlockall, final spin
+        self.scan_config = scan_config
         self.stats = ScanStats()
         self.k = 0
         self.target_error: TargetError | None = None
@@ -144,8 +131,8 @@ class ScanRuntime:
         return self.stats
 
     def _run_paced(self, until: Callable[[Scanned], bool], max_scans: int) -> None:
-        mode = self.realtime_mode
-        rt = realtime.enter(mode.priority, mode.cpu, mode.spin_s) if mode is not None else None
+        sc = self.scan_config
+        rt = realtime.enter(sc) if sc is not None and sc.realtime else None
         try:
             self._paced_loop(until, max_scans, rt.spin_ns if rt is not None else 0)
         finally:
@@ -156,13 +143,13 @@ class ScanRuntime:
         assert self.pace is not None
         period_ns = int(self.period_s / self.pace * 1e9)
         clock = time.monotonic_ns
-        start = time.monotonic_ns()
+        start = clock()
         k0 = self.k  # deadlines count from this run's first scan, so run() can be entered again
         next_progress = 0.0
         while self.k < max_scans and not until(self.program) and self.target_error is None:
             deadline = start + (self.k - k0 + 1) * period_ns
             self.scan_once()
-            now = time.monotonic_ns()
+            now = clock()
             if now > deadline:
                 self.stats.overruns += 1
                 self.stats.consecutive_overruns += 1

@@ -78,7 +78,7 @@ def test_paced_mode_keeps_deadlines_and_counts_lateness():
     assert stats.wall_time_s >= 0.049
 
 
-def _paced_run(cfg, realtime_mode, hooks):
+def _paced_run(cfg, hooks):
     from plc.methods.swing import SwingProgram
     from plc.record.energy import EnergyMeter
     from plc.record.trace import TraceWriter
@@ -88,7 +88,7 @@ def _paced_run(cfg, realtime_mode, hooks):
     target.start()
     try:
         rt = ScanRuntime(target, SwingProgram(cfg), EnergyMeter(cfg), TraceWriter(None, (), 1.0), cfg.scan.period_s,
-                         pace=20.0, watchdog_overruns=1000, hooks=hooks, realtime_mode=realtime_mode)
+                         pace=20.0, watchdog_overruns=1000, hooks=hooks, scan_config=cfg.scan)
         return rt.run(lambda p: False, max_time_s=0.2)
     finally:
         target.close()
@@ -99,15 +99,12 @@ def test_realtime_mode_runs_the_scan_thread_fifo_on_one_cpu_and_restores_it(capl
     """scan.realtime: during the paced run the scan thread is SCHED_FIFO at the configured priority,
     pinned to one CPU; afterwards it is back as it was. Without the privilege: one warning line and
     the plain mode (what an unprivileged process gets)."""
-    from plc.runtime.scan import RealtimeMode
-
     cfg = load_config(overrides=["scan.realtime=true", "scan.realtime_priority=10"])
-    mode = RealtimeMode.of(cfg.scan)
-    assert mode is not None and mode.priority == 10
+    assert cfg.scan.realtime and cfg.scan.realtime_priority == 10
     before = (os.sched_getscheduler(0), os.sched_getaffinity(0))
     seen: list[tuple[int, int, frozenset[int]]] = []
     caplog.set_level(logging.INFO, "plc.runtime.realtime")
-    stats = _paced_run(cfg, mode, [lambda t: seen.append(
+    stats = _paced_run(cfg, [lambda t: seen.append(
         (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, frozenset(os.sched_getaffinity(0))))])
     assert stats.scans == 200 and len(seen) == 200
     assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == before
@@ -131,9 +128,8 @@ def test_realtime_mode_without_the_privilege_is_one_line_and_the_plain_scan():
         "sys.path.insert(0, sys.argv[1])\n"
         "from test_runtime import _paced_run\n"
         "from plc.config.schema import load_config\n"
-        "from plc.runtime.scan import RealtimeMode\n"
         "cfg = load_config(overrides=['scan.realtime=true'])\n"
-        "st = _paced_run(cfg, RealtimeMode.of(cfg.scan), [])\n"
+        "st = _paced_run(cfg, [])\n"
         "print('scans', st.scans, 'policy', os.sched_getscheduler(0))\n"
     )
     done = subprocess.run(["setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice", "--",

@@ -59,7 +59,8 @@ class Program(Scanned):
         self.mass_estimate_kg: float | None = None
         self._weight_N = self.mass_kg * cfg.plant.gravity_m_s2
         self._per_ea = 1.0 / cfg.cable.ea_N
-        self._taut_key: tuple[TaskState, int] | None = None
+        self._taut_state: TaskState | None = None  # what _taut_now was worked out for: state, estimator update
+        self._taut_update = -1
         self._taut_now: tuple[int, ...] = ()
 
     # -- to be provided by the method --------------------------------------------------------------
@@ -179,11 +180,11 @@ class Program(Scanned):
         """The cables the present state relies on being taut (checked for slack). A state's `taut` reads
         the estimator only, so it is worked out once per estimator update and state (the slack and slip
         monitors and the controller's Jacobian all ask)."""
-        key = (self.fsm.state, self.est.updates)
-        if key != self._taut_key:
-            spec = self.specs.get(self.fsm.state)
+        state, update = self.fsm.state, self.est.updates
+        if state is not self._taut_state or update != self._taut_update:
+            spec = self.specs.get(state)
             self._taut_now = spec.taut() if spec is not None else ()
-            self._taut_key = key
+            self._taut_state, self._taut_update = state, update
         return self._taut_now
 
     def airborne(self) -> bool:

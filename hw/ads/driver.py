@@ -87,9 +87,11 @@ class _SumCall:
     """The one AdsLib call of a preallocated sum request: its buffers and the call's arguments after
     port and address built once, not per scan."""
 
-    def __init__(self, group: int, n: int, wbuf: bytearray, rbuf: bytearray, header_len: int):
+    def __init__(self, group: int, n: int, wbuf: bytearray, rbuf: bytearray, header_len: int,
+                 wdata: struct.Struct, rdata: struct.Struct, rdata_at: int):
         self.group, self.n = group, n
         self.wbuf, self.rbuf, self._header_len = wbuf, rbuf, header_len
+        self._wdata, self._rdata, self._rdata_at = wdata, rdata, rdata_at  # the values' layouts and where they sit
         self._w = (ctypes.c_ubyte * len(wbuf)).from_buffer(wbuf)
         self._r = (ctypes.c_ubyte * len(rbuf)).from_buffer(rbuf)
         self._nread = ctypes.c_ulong()
@@ -108,6 +110,14 @@ class _SumCall:
     def _problem(self) -> str | None:
         raise NotImplementedError
 
+    def values(self) -> tuple:
+        """The values read, in the request's read order."""
+        return self._rdata.unpack_from(self.rbuf, self._rdata_at)
+
+    def pack(self, *values) -> None:
+        """The values to write, in the request's write order."""
+        self._wdata.pack_into(self.wbuf, self._header_len, *values)
+
 
 class _SumRequest(_SumCall):
     """One preallocated ADS sum request (SUMUP_READ or SUMUP_WRITE) over fixed symbols.
@@ -125,7 +135,7 @@ class _SumRequest(_SumCall):
             wbuf, rbuf = bytearray(header), bytearray(4 * n + self.data.size)
         else:
             wbuf, rbuf = bytearray(header) + bytearray(self.data.size), bytearray(4 * n)
-        super().__init__(group, n, wbuf, rbuf, len(header))
+        super().__init__(group, n, wbuf, rbuf, len(header), self.data, self.data, 4 * n)
 
     def _problem(self) -> str | None:
         results = self.results.unpack_from(self.rbuf, 0)
@@ -133,12 +143,6 @@ class _SumRequest(_SumCall):
             code = next(r for r in results if r)
             return f"ADS error {code}: {ERROR_CODES.get(code, 'unknown')}"
         return None
-
-    def values(self) -> tuple:
-        return self.data.unpack_from(self.rbuf, 4 * self.n)
-
-    def pack(self, *values) -> None:
-        self.data.pack_into(self.wbuf, self._header_len, *values)
 
 
 class _SumExchange(_SumCall):
@@ -150,14 +154,13 @@ class _SumExchange(_SumCall):
     def __init__(self, writes: list[structs.SAdsSymbolEntry], write_names: list[str],
                  reads: list[structs.SAdsSymbolEntry], read_names: list[str]):
         n = len(writes) + len(reads)
-        self.wdata = _data_struct(writes, write_names)
-        self.rdata = _data_struct(reads, read_names)
+        wdata, rdata = _data_struct(writes, write_names), _data_struct(reads, read_names)
         subs = [(i.iGroup, i.iOffs, 0, i.size) for i in writes] + [(i.iGroup, i.iOffs, i.size, 0) for i in reads]
         header = struct.pack("<" + "IIII" * n, *(v for sub in subs for v in sub))
         self.results = struct.Struct(f"<{2 * n}I")
         self._lengths = tuple(sub[2] for sub in subs)  # what each sub-request must answer with
-        super().__init__(ADSIGRP_SUMUP_READWRITE, n, bytearray(header) + bytearray(self.wdata.size),
-                         bytearray(8 * n + self.rdata.size), len(header))
+        super().__init__(ADSIGRP_SUMUP_READWRITE, n, bytearray(header) + bytearray(wdata.size),
+                         bytearray(8 * n + rdata.size), len(header), wdata, rdata, 8 * n)
 
     def _problem(self) -> str | None:
         pairs = self.results.unpack_from(self.rbuf, 0)
@@ -168,12 +171,6 @@ class _SumExchange(_SumCall):
             if length != self._lengths[k]:
                 return f"sum sub-request {k} answered {length} bytes, not {self._lengths[k]}"
         return None
-
-    def values(self) -> tuple:
-        return self.rdata.unpack_from(self.rbuf, 8 * self.n)
-
-    def pack(self, *values) -> None:
-        self.wdata.pack_into(self.wbuf, self._header_len, *values)
 
 
 class _NotBuilt(_SumRequest):
@@ -252,12 +249,11 @@ class TwinCatAds:
         return self._sum_exchange is not None
 
     def exchange(self, top: MotorCommand, coils: tuple[bool, bool, bool]) -> AdsFeedback:
-        """Write the outputs and read the feedback: one sum read-write where the server does it
-        (DESIGN: one round trip per scan), else the sum write and then the sum read."""
+        """Write the outputs and read the feedback in one sum read-write (DESIGN: one round trip per
+        scan); only where `one_round_trip` (cell.ads.sum_read_write, and open)."""
         req = self._sum_exchange
         if req is None:
-            self.write(top, coils)
-            return self.read()
+            raise AdsLost(self.error or "no ADS sum read-write (not open, or cell.ads.sum_read_write false)")
         self._pack_outputs(req, top, coils)
         self._check(self._round_trip(req, _ads_dll, self._port, self._addr), "exchanging")
         return _feedback(req.values())

@@ -99,7 +99,7 @@ class AmsServer:
         self._by_handle: dict[int, AmsVariable] = {}
         self._sum_read_cache: dict[bytes, tuple[list[AmsVariable], int]] = {}
         self._sum_write_cache: dict[bytes, list[AmsVariable]] = {}
-        self._sum_rw_cache: dict[bytes, list[tuple[AmsVariable | None, int, int]]] = {}
+        self._sum_rw_cache: dict[bytes, list[tuple[AmsVariable | None, int, int, int]]] = {}
         self._next_offset = 0
         self._listener: socket.socket | None = None
         self._sel: selectors.BaseSelector | None = None
@@ -328,24 +328,29 @@ class AmsServer:
         head = wdata[:16 * n]
         plan = self._sum_rw_cache.get(head)
         if plan is None:
-            subs = [_SUB_RW.unpack_from(wdata, 16 * k) for k in range(n)]
-            plan = [(self._lookup(g, o), rlen, wlen) for g, o, rlen, wlen in subs]
-            if all(v is not None and rlen in (0, len(v.value)) and wlen in (0, len(v.value)) for v, rlen, wlen in plan):
+            plan = []
+            for k in range(n):
+                group, offset, rlen, wlen = _SUB_RW.unpack_from(wdata, 16 * k)
+                var = self._lookup(group, offset)
+                err = (ERR_SYMBOL_NOT_FOUND if var is None
+                       else ERR_INVALID_SIZE if rlen not in (0, len(var.value)) or wlen not in (0, len(var.value))
+                       else ERR_NONE)
+                plan.append((var, rlen, wlen, err))
+            if all(err == ERR_NONE for *_, err in plan):  # the same request arrives every scan
                 self._sum_rw_cache[head] = plan
         pos = 16 * n
         pairs: list[int] = []
         chunks: list[bytes] = []
-        for var, rlen, wlen in plan:
-            if var is None or (rlen and rlen != len(var.value)) or (wlen and wlen != len(var.value)):
-                pairs += (ERR_SYMBOL_NOT_FOUND if var is None else ERR_INVALID_SIZE, 0)
-                pos += wlen
-                continue
-            if wlen:
-                var.value = wdata[pos:pos + wlen]
-                pos += wlen
-            pairs += (ERR_NONE, rlen)
-            if rlen:
-                chunks.append(var.value)
+        for var, rlen, wlen, err in plan:
+            if var is None or err:
+                pairs += (err, 0)
+            else:
+                if wlen:
+                    var.value = wdata[pos:pos + wlen]
+                pairs += (ERR_NONE, rlen)
+                if rlen:
+                    chunks.append(var.value)
+            pos += wlen
         data = struct.pack(f"<{2 * n}I", *pairs) + b"".join(chunks)
         return _U32X2.pack(ERR_NONE, len(data)) + data
 

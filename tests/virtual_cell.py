@@ -1,19 +1,25 @@
 """The virtual cell's config for tests on a shared machine.
 
-A virtual-cell test is about the protocols and the task, not the watchdogs: both watchdogs get a
-1 s sensitivity here and the drive/camera staleness monitors 0.25 s, so that a busy CI machine's
-scheduling tail (scans late by hundreds of ms, 0.5 s runs of overruns, when every core is taken by
-other work) does not end the cycle. The watchdogs and staleness monitors themselves are tested on
-their own (tests/integration/test_runtime.py, test_faults.py's blocked-scan and stale cases,
-test_hw_virtual's ADS trip).
+A virtual-cell test is about the protocols and the task, not the watchdogs and timeouts: the scan's
+and the PLC's watchdogs and the emulated VESCs' command timeout get 1 s here; the drive/camera
+staleness monitors, the VESC status timeout and the ADS timeout 0.5 s (below the scan watchdog, so
+a hung link is still ADS_LOST, not a watchdog trip). A shared CI machine stalls every process at
+once now and then (the host preempts the VM): the plant process then catches up its steps back to
+back with the last commands, and with the real cell's 20 ms status timeout and 100 ms command
+timeout a 150 ms stall ended the cycle (drive_stale, or the VESCs released the cables: cable_slack).
+Measured with every process of a cycle stopped (SIGSTOP) for 150, 250 and 400 ms about every
+second: with the real timeouts 3 of 3 cycles failed at 150 ms; with these, 10 of 10 completed. The
+watchdogs, timeouts and staleness monitors themselves are tested on their own
+(tests/integration/test_runtime.py, test_faults.py's blocked-scan and stale cases, test_hw_virtual's
+status-loss and ADS cases).
 """
 
 from __future__ import annotations
 
 from plc.config.schema import CellConfig, load_config_from_tree
 
-TOLERANT_S = 1.0  # the scan's and the ADS link's watchdogs
-STALE_TOLERANT_S = 0.25  # drive telemetry and camera frames
+TOLERANT_S = 1.0  # the scan's and the PLC's watchdogs, the VESC command timeout
+STALE_TOLERANT_S = 0.5  # drive telemetry, camera frames, an ADS round trip
 
 
 def tolerant(cfg: CellConfig) -> CellConfig:
@@ -21,6 +27,9 @@ def tolerant(cfg: CellConfig) -> CellConfig:
     loaded machine."""
     period = cfg.cell.virtual.scan_period_s
     return load_config_from_tree(cfg, {"scan": {"period_s": period, "watchdog_overruns": int(TOLERANT_S / period)},
-                                       "cell": {"ads": {"watchdog_s": TOLERANT_S}},
+                                       "cell": {"ads": {"watchdog_s": TOLERANT_S},
+                                                "vesc": {"status_timeout_s": STALE_TOLERANT_S},
+                                                "virtual": {"command_timeout_s": TOLERANT_S,
+                                                            "ads_timeout_ms": int(STALE_TOLERANT_S * 1000)}},
                                        "limits": {"drive_stale_s": STALE_TOLERANT_S,
                                                   "camera_stale_s": STALE_TOLERANT_S}})

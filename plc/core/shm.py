@@ -18,6 +18,7 @@ The creating process owns a block (`name=None`) and unlinks it in `close()`; oth
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import struct
 import time
 from collections.abc import Iterator, Sequence
@@ -36,9 +37,11 @@ def _attach(name: str | None, size: int) -> shared_memory.SharedMemory:
         _CREATED.add(shm.name)
         return shm
     # An attaching process must not let Python's resource tracker unlink the owner's block when it
-    # exits (the tracker treats every SharedMemory it sees as its own): unregister it.
+    # exits (the tracker treats every SharedMemory it sees as its own): unregister it. Not in a
+    # multiprocessing child: it shares its parent's tracker, where the name is one entry the owner's
+    # close() removes, and removing it here too made the tracker print a KeyError traceback.
     shm = shared_memory.SharedMemory(name=name)
-    if name in _CREATED:
+    if name in _CREATED or mp.parent_process() is not None:
         return shm
     try:
         from multiprocessing import resource_tracker

@@ -341,8 +341,8 @@ def virtual_clean(cfg: CellConfig) -> RunResult:
 
 
 def _virtual_cfg(cfg: CellConfig) -> CellConfig:
-    # these tests are about the I/O faults, not the watchdog: a 200 ms sensitivity rides out the
-    # shared VM's scheduling tail (the watchdog is tested on its own above)
+    # these tests are about the I/O faults, not the watchdogs and timeouts (tests/virtual_cell.py: a
+    # whole-VM stall must not end the cycle; the watchdog is tested on its own above)
     return tolerant(cfg)
 
 
@@ -358,8 +358,9 @@ def test_io_fault_on_the_virtual_cell(cfg: CellConfig, virtual_clean: RunResult,
     # Measured from the injection request, which reaches the emulator in the plant process over a
     # pipe. drive_stale: frames already queued in the loopback CAN link still arrive after the status
     # stops; on this VM that path took 15-426 ms, while from the status's real stop the driver needs
-    # ≈ 22 ms (its 20 ms limit, tested from the acknowledged request in test_hw_virtual). ads_lost: a
-    # cut link is seen at once when the socket resets (≈ 35 ms here) or after the ADS timeout (250 ms)
-    # when it hangs, plus the same trip. How fast is a benchmark figure (benchmarks/fault_table.py):
-    # here it must be detected after the injection and before the cycle's end.
+    # its status timeout (20 ms on the real cell, 0.5 s in tolerant(); tested from the acknowledged
+    # request in test_hw_virtual). ads_lost: a cut link is seen at once when the socket resets
+    # (≈ 35 ms here) or after the ADS timeout when it hangs, plus the same trip. How fast is a
+    # benchmark figure (benchmarks/fault_table.py): here it must be detected after the injection and
+    # before the cycle's end.
     assert 0.0 < f["detected_after_ms"] and f["t"] < virtual_clean.summary["sim_time_s"]

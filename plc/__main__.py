@@ -4,4 +4,5 @@ import sys
 
 from plc.app.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a spawned process (the plot process, the virtual cell) imports it
+    sys.exit(main())

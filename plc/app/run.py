@@ -3,12 +3,14 @@ run directory (config.yaml, summary.json, trace.csv, report.md, plots)."""
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from enum import IntEnum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from plc.app.exits import EXIT_CONFIG, EXIT_FAILED, EXIT_FAULT, EXIT_OK
 from plc.app.registry import make_program, make_target
@@ -25,6 +27,9 @@ from plc.record.trace import TraceWriter
 from plc.runtime.inject import InjectError, Injection, Injector, check_injections, parse_injections
 from plc.runtime.scan import ScanRuntime, ScanStats
 from plc.studies.executors import Executor
+
+if TYPE_CHECKING:
+    from plc.record.plotter import RunPlotter
 
 POST_FAULT_S = 0.5  # keep scanning in the safe state this long to show the load is held
 PACED_TRACE_ROWS_PER_SCAN = 20  # ≈ 0.4 ms of formatting: a second's rows go out over ~50 scans
@@ -94,8 +99,24 @@ CONFIG_HEADER = ("# The complete resolved config of this run (cablecell {version
 
 def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fmu", out_dir: Path | None = None,
               injections: list[Injection] | tuple = (), progress: bool = False, can_log: Path | None = None,
-              ptp_total_s: float | None = None, target: Target | None = None) -> RunResult:
-    """One pick-and-place cycle; writes the run directory when out_dir is given."""
+              ptp_total_s: float | None = None, target: Target | None = None,
+              plot_process: bool = False) -> RunResult:
+    """One pick-and-place cycle; writes the run directory when out_dir is given. `plot_process`: its
+    plots are drawn by a process of their own while trace.csv is written (plc/record/plotter.py)."""
+    with contextlib.ExitStack() as stack:
+        plotter = None
+        if plot_process and out_dir is not None:
+            from plc.record.plotter import RunPlotter
+
+            plotter = RunPlotter()
+            stack.callback(plotter.close)
+        return _run_cycle(cfg, controller, target_kind, out_dir, injections, progress, can_log, ptp_total_s, target,
+                          plotter)
+
+
+def _run_cycle(cfg: CellConfig, controller: str, target_kind: str, out_dir: Path | None,
+               injections: list[Injection] | tuple, progress: bool, can_log: Path | None,
+               ptp_total_s: float | None, target: Target | None, plotter: RunPlotter | None) -> RunResult:
     from plc.app.about import package_version
 
     cfg = scan_config_for(cfg, target_kind, quiet=not progress)
@@ -139,15 +160,17 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
 
         try:
             stats = runtime.run(until, max_time_s=cfg.task.timeout_s + 5.0)
+            if bar:
+                bar.done()
+            provenance = {"version": version, "fmu_guid": target.plant_guid(), "start_time_utc": start_time_utc}
+            summary = build_summary(cfg, controller, target, program, meter, stats, trace, injector,
+                                    target_failed=runtime.target_error is not None, provenance=provenance)
+            if runtime.target_error is not None:
+                summary["target_error"] = str(runtime.target_error)
+            if plotter is not None and out_dir is not None:
+                plotter.draw(out_dir, summary, trace)  # drawn while the trace is written
         finally:
             trace.close()  # whatever happened, what was scanned is on disk
-        if bar:
-            bar.done()
-        provenance = {"version": version, "fmu_guid": target.plant_guid(), "start_time_utc": start_time_utc}
-        summary = build_summary(cfg, controller, target, program, meter, stats, trace, injector,
-                                target_failed=runtime.target_error is not None, provenance=provenance)
-        if runtime.target_error is not None:
-            summary["target_error"] = str(runtime.target_error)
     finally:
         if own_target:
             target.close()
@@ -156,7 +179,7 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
         write_json_atomic(out_dir / "summary.json", summary)
         from plc.record.report import write_run_report
 
-        write_run_report(out_dir, summary, trace)
+        write_run_report(out_dir, summary, trace, plotter.wait() if plotter is not None else None)
     return result
 
 
@@ -183,7 +206,7 @@ def run_command(cfg: CellConfig, args) -> int:
             return EXIT_FAILED
     try:
         result = run_cycle(cfg, controller, target_kind, out, injections, progress=not args.quiet,
-                           can_log=args.can_log, ptp_total_s=ptp_total)
+                           can_log=args.can_log, ptp_total_s=ptp_total, plot_process=True)
     except InjectError as exc:
         print(f"cablecell: {exc}", file=sys.stderr)
         return EXIT_CONFIG

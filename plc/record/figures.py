@@ -21,6 +21,13 @@ def figure(figsize: tuple[float, float], nrows: int = 1, ncols: int = 1, **subpl
     return fig, fig.subplots(nrows, ncols, **subplots)
 
 
+def preload() -> None:
+    """Import what figure() and the run plots draw with (a plot process does it while the run scans)."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+    import matplotlib.patches  # noqa: F401
+
+
 def save(fig: Any, path: Path, dpi: int) -> None:
     """Lay out and write one PNG."""
     fig.tight_layout()

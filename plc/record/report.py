@@ -121,6 +121,13 @@ def plot_brakes(ax, summary: dict, trace: Columns, title: str) -> None:
     ax.legend(fontsize=7, loc="upper right")
 
 
+def plot_columns(columns: tuple[str, ...]) -> tuple[str, ...]:
+    """The trace columns write_run_plots reads, of those a trace has."""
+    wanted = ("t", "truth.x", "truth.y", "camera.x", "camera.y",
+              *(f"{m}.{q}" for m in MOTORS for q in ("power", "brake_coil", "brake_engaged")))
+    return tuple(c for c in wanted if c in columns)
+
+
 def write_run_plots(out_dir: Path, summary: dict, trace: Columns) -> list[str]:
     label = f"{summary['controller']} on {summary['target']}"
     files = []
@@ -138,8 +145,11 @@ def _fmt(v: float | None) -> str:
     return "—" if v is None else f"{v:.2f}"
 
 
-def write_run_report(out_dir: Path, summary: dict, trace: Columns) -> None:
-    plots = write_run_plots(out_dir, summary, trace)
+def write_run_report(out_dir: Path, summary: dict, trace: Columns, plots: list[str] | None = None) -> None:
+    """report.md, and the plots unless they are drawn already (`plots`: their file names; a plot
+    process drew them, plc/record/plotter.py)."""
+    if plots is None:
+        plots = write_run_plots(out_dir, summary, trace)
     s, e = summary, summary["energy_J"]
     keys = _phases(s)
     rows, cum = _phase_rows(s)

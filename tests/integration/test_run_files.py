@@ -133,7 +133,51 @@ def test_report_recreates_a_run_report(swing, tmp_path, capsys):
     assert (run / "report.md").read_text() == original
     for name in PLOTS:
         assert (run / name).stat().st_size > 10_000, name
+        # the run drew them in its plot process from the scans in memory, `report` here from trace.csv
+        assert _sha(run / name) == _sha(swing / name), name
     assert f"wrote {run / 'report.md'}" in capsys.readouterr().out
+
+
+def _plotted_run() -> tuple[dict, object]:
+    r = run_module.run_cycle(load_config(), "swing", "fmu")
+    return r.summary, r.trace
+
+
+def test_the_plot_process_draws_in_a_process_of_its_own(tmp_path, caplog):
+    import os
+
+    from plc.record.plotter import RunPlotter
+
+    summary, trace = _plotted_run()
+    plotter = RunPlotter()
+    try:
+        assert plotter._proc is not None and plotter._proc.pid != os.getpid() and plotter._proc.is_alive()
+        plotter.draw(tmp_path, summary, trace)
+        assert sorted(plotter.wait()) == sorted(PLOTS)
+    finally:
+        plotter.close()
+    assert not [r for r in caplog.records if r.name == "plc.record.plotter"]  # no fallback
+    for name in PLOTS:
+        assert (tmp_path / name).stat().st_size > 10_000, name
+
+
+def test_a_plot_process_that_died_leaves_the_plots_to_the_run(tmp_path, caplog):
+    from plc.record.plotter import RunPlotter
+
+    summary, trace = _plotted_run()
+    plotter = RunPlotter()
+    try:
+        assert plotter._proc is not None
+        plotter._proc.kill()  # as the OOM killer would
+        plotter._proc.join()
+        plotter.draw(tmp_path, summary, trace)
+        assert sorted(plotter.wait()) == sorted(PLOTS)
+    finally:
+        plotter.close()
+    warnings = [r.getMessage() for r in caplog.records if r.name == "plc.record.plotter"]
+    assert len(warnings) == 1 and warnings[0].startswith("plots drawn in this process"), warnings
+    for name in PLOTS:
+        assert (tmp_path / name).stat().st_size > 10_000, name
 
 
 def test_report_recreates_a_comparison(tmp_path):

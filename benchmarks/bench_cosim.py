@@ -10,6 +10,7 @@ Run: python benchmarks/bench_cosim.py [N]   (PYTHONPATH=<an older checkout> meas
 
 from __future__ import annotations
 
+import inspect
 import os
 import statistics
 import subprocess
@@ -60,14 +61,19 @@ def process_rtf(sim_s: float) -> float:
     """`cablecell run` as a new process: simulated time per wall second, start to exit."""
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
+        # cwd: not this checkout, whose plc would shadow the PYTHONPATH of a before/after comparison
         subprocess.run([sys.executable, "-m", "plc", "run", "--out", str(Path(tmp) / "run")], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=os.environ.copy())
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=os.environ.copy(), cwd=tmp)
         return sim_s / (time.perf_counter() - t0)
 
 
 def goal(value: float, target: float, better: str, unit: str = "") -> str:
     met = value >= target if better == "high" else value <= target
     return f"[goal {'≥' if better == 'high' else '≤'} {target:g}{unit}: {'met' if met else 'not met'}]"
+
+
+# as `cablecell run` draws them: in a process of their own (an older checkout has no such option)
+PLOT_PROCESS = {"plot_process": True} if "plot_process" in inspect.signature(run_cycle).parameters else {}
 
 
 def main(n: int = 5) -> None:
@@ -81,15 +87,15 @@ def main(n: int = 5) -> None:
         p99.append(s["scan"]["exec_us_p99"])
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            s2 = run_cycle(cfg, out_dir=Path(tmp) / "run").summary
+            s2 = run_cycle(cfg, out_dir=Path(tmp) / "run", **PLOT_PROCESS).summary
             rtf_dir.append(s2["sim_time_s"] / (time.perf_counter() - t0))
         rtf_proc.append(process_rtf(s["sim_time_s"]))
     print(f"default swing run: {s['sim_time_s']:.2f} s simulated, {s['scans']} scans of {cfg.scan.period_s * 1e3:g} ms")
     m = statistics.median(rtf)
     print(f"real-time factor, scan loop (trace captured in memory): median {m:.1f}x "
           f"(min {min(rtf):.1f}, max {max(rtf):.1f}, n={n}) {goal(m, 100, 'high', 'x')}")
-    print(f"real-time factor incl. writing the run directory (trace.csv, summary, report, plots): "
-          f"median {statistics.median(rtf_dir):.1f}x")
+    print(f"real-time factor incl. writing the run directory (trace.csv, summary, report, plots"
+          f"{' drawn in their own process' if PLOT_PROCESS else ''}): median {statistics.median(rtf_dir):.1f}x")
     m = statistics.median(rtf_proc)
     print(f"`cablecell run` as a process, start to run directory written: median {m:.1f}x "
           f"({s['sim_time_s'] / m:.2f} s) {goal(m, 12, 'high', 'x')}")

@@ -8,6 +8,7 @@ import sys
 import textwrap
 from typing import NoReturn
 
+from plc.app.exits import EXIT_INTERRUPTED
 from plc.app.verbs import verbs
 
 
@@ -37,7 +38,11 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    return int(args._verb.run(args))
+    try:
+        return int(args._verb.run(args))
+    except KeyboardInterrupt:  # a run's trace.csv holds what was scanned (its writer closes on the way out)
+        print(f"cablecell {args._verb.name}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -56,3 +56,51 @@ def test_ptp_on_a_cell_too_weak_for_the_payload_is_refused_in_one_line(tmp_path,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "infeasible task" in err[0] and "top drive" in err[0]
     assert not (tmp_path / "p" / "trace.csv").exists()
+
+
+def test_ctrl_c_in_a_run_is_one_line_exit_130_and_leaves_the_trace(tmp_path):
+    """Ctrl-C reaches the terminal's whole process group (the run and its plot process): one line, exit
+    130, no traceback, nothing left running, and trace.csv holds the scans made before it. The run is
+    held in a 3 s blocked scan at t = 1 s, so the signal lands mid-run on a machine of any speed (in the
+    lift, after the first scans' deferred imports: a KeyboardInterrupt inside an import's lock callback is printed
+    by Python as "Exception ignored", which this test would take for a traceback)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from waiting import wait_until
+
+    from plc.record.trace import read_trace
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "plc", "run", "--out", str(out), "--inject", "blocked_scan@1+3"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                            start_new_session=True)
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # in a log, one progress line per state; the block starts at 1 s, in the lift
+            assert line.startswith("[swing/fmu] t="), line
+            if " LIFT " in line:
+                break
+        os.killpg(proc.pid, signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(60) == 130
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    lines = [line for line in rest.splitlines() if line]
+    assert lines[-1] == "cablecell run: interrupted" and "Traceback" not in rest, rest
+
+    def group_gone() -> bool:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return True
+        return False
+
+    # nothing of the group is left: the plot process, and multiprocessing's resource tracker, which
+    # exits on its own once the run's process is gone
+    assert wait_until(group_gone, interval_s=0.01)
+    trace = read_trace(out / "trace.csv")
+    assert 0 < trace.scans < 12750 and trace.data["t"][-1] < 5.0

@@ -55,6 +55,7 @@ from hw.virtual.can_loopback import CanGateway, LoopbackCanBus
 from hw.virtual.vesc_emulator import VescEmulator
 from plc.config.schema import CellConfig, CellIo
 from plc.core.images import MOTORS, MotorCommand, OutputImage
+from plc.core.processes import sigint_ignored
 from plc.core.shm import SeqlockBlock
 from plc.core.stats import percentile_us
 
@@ -115,7 +116,8 @@ class VirtualCell:
             target=_plant_main, name="cablecell-plant", daemon=True,
             args=(child, self.cfg, self.io, self._camera_destination, str(fmu_path), self.driver_bus.address,
                   self._block.name, self.ads_backend))
-        self._proc.start()
+        with sigint_ignored():  # a terminal's Ctrl-C is for the scan's process: it stops the rig in order
+            self._proc.start()
         child.close()  # only the plant process holds that end: its exit shows up here as EOF
         if not parent.poll(START_TIMEOUT_S):
             raise VirtualCellError(f"virtual cell plant process did not start within {START_TIMEOUT_S} s")

@@ -18,35 +18,18 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing as mp
-import signal
-import threading
-from collections.abc import Iterator
 from multiprocessing.connection import Connection
 from pathlib import Path
 
 import numpy as np
 
+from plc.core.processes import sigint_ignored
 from plc.record.report import plot_columns, write_run_plots
 from plc.record.trace import Columns, Trace
 
 log = logging.getLogger(__name__)
 
 DRAW_TIMEOUT_S = 120.0  # three PNGs take ≈ 1 s; this is for a machine busy with other work
-
-
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored while the plot process is started: it inherits that through exec, and Python then
-    installs no KeyboardInterrupt handler, so a terminal's Ctrl-C (sent to the whole process group)
-    does not print a traceback from its imports; the run's process stops it in order (close())."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers are the main thread's; a run on another thread is not at a terminal
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
 
 
 def _serve(conn: Connection) -> None:
@@ -76,7 +59,7 @@ class RunPlotter:
             ctx = mp.get_context("spawn")
             self._conn, child = ctx.Pipe()
             self._proc = ctx.Process(target=_serve, args=(child,), name="cablecell-plots", daemon=True)
-            with _sigint_ignored():
+            with sigint_ignored():  # a terminal's Ctrl-C is for the run: it stops us in order
                 self._proc.start()
             child.close()
         except (OSError, AssertionError) as exc:  # AssertionError: a daemonic process may not have children

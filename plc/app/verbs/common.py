@@ -17,7 +17,7 @@ from plc.app.exits import EXIT_CONFIG
 from plc.config.schema import CellConfig
 
 EXIT_CODES = ("exit status: 0 completed, 1 not completed or the target unreachable, 2 bad config or arguments or an "
-              "infeasible task (cablecell check; nothing moved), 3 fault")
+              "infeasible task (cablecell check; nothing moved), 3 fault, 130 interrupted (Ctrl-C)")
 
 
 def add_config_args(p: argparse.ArgumentParser) -> None:

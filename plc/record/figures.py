@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 PLOT_POINTS = 2000  # per line: more than the pixels of a figure's width, a fraction of a run's scans
 
@@ -22,13 +22,24 @@ def figure(figsize: tuple[float, float], nrows: int = 1, ncols: int = 1, **subpl
 
 
 def preload() -> None:
-    """Import what figure() and the run plots draw with (a plot process does it while the run scans)."""
-    import matplotlib.backends.backend_agg  # noqa: F401
-    import matplotlib.figure  # noqa: F401
-    import matplotlib.patches  # noqa: F401
+    """Import what figure() and the run plots draw with, and draw one small figure of the same kinds
+    of artist to nowhere: the fonts and matplotlib's caches are loaded on a first draw (0.18 s of a
+    run's 0.63 s of plots, measured). A plot process does this while the run scans."""
+    import io
+
+    import matplotlib.patches
+
+    fig, ax = figure((2.0, 1.5))
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="a")
+    ax.fill_between([0.0, 1.0], 0.0, [0.5, 0.5], step="post", alpha=0.4, label="b")
+    ax.add_patch(matplotlib.patches.Rectangle((0.2, 0.2), 0.1, 0.1))
+    ax.annotate("1", (0.5, 0.5), textcoords="offset points", xytext=(5, 5))
+    ax.set_title("t [s]")
+    ax.legend(fontsize=7)
+    save(fig, io.BytesIO(), dpi=50)
 
 
-def save(fig: Any, path: Path, dpi: int) -> None:
+def save(fig: Any, path: Path | BinaryIO, dpi: int) -> None:
     """Lay out and write one PNG."""
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)

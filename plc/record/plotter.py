@@ -1,28 +1,38 @@
 """A run's plots drawn in a process of their own, beside the run.
 
 Drawing the three PNGs of a run directory costs more than the scan loop that made them (measured on
-the 2-core VM: matplotlib's import 0.36 s, the drawing 0.6 s, the loop 0.66 s of a default run).
-`RunPlotter` starts a process (multiprocessing, spawn: nothing inherited but what it imports) when
-the run starts; it imports matplotlib on the other core while the scan runs, and draws once the
-summary exists, while this process writes trace.csv. It gets only the columns the plots read, as
-numpy arrays (one pickle of ≈ 1 MB), and draws with the same functions as the in-process path
-(plc.record.report.write_run_plots): the same PNG bytes.
+the 2-core VM: matplotlib's import 0.36-0.45 s, the drawing 0.45-0.6 s, the loop 0.5-0.7 s of a
+default run). `RunPlotter` starts a Python process when the run starts; it imports matplotlib on the
+other core while the scan runs, and draws once the summary exists, while this process writes
+trace.csv. It gets only the columns the plots read, as numpy arrays (one pickle of ≈ 1 MB, sent from a
+thread), and draws with the same functions as the in-process path (plc.record.report.write_run_plots):
+the same PNG bytes.
+
+A plain interpreter (`python -P -c …`, this process's plc first on its path), not a multiprocessing
+child: spawn would import this process's `__main__` again (the whole command line, 0.2-0.35 s of
+pydantic and the config schema) before it could start on matplotlib. Requests and the reply go over
+a socket pair as multiprocessing Connection messages; the process exits when its end closes.
 
 If the process cannot start, dies or fails, the plots are drawn here instead and one warning line says
-why: the run directory is complete either way. Not for runs inside a daemonic worker (a sweep's
-processes may not have children): the caller asks for it (the `run` verb does).
+why: the run directory is complete either way. The caller asks for it (the `run` verb does); a
+sweep's runs, many per process and often in a worker's daemonic process, draw in-process.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import multiprocessing as mp
+import os
+import socket
+import subprocess
+import sys
+import threading
 from multiprocessing.connection import Connection
 from pathlib import Path
 
 import numpy as np
 
+import plc
 from plc.core.processes import sigint_ignored
 from plc.record.report import plot_columns, write_run_plots
 from plc.record.trace import Columns, Trace
@@ -30,12 +40,15 @@ from plc.record.trace import Columns, Trace
 log = logging.getLogger(__name__)
 
 DRAW_TIMEOUT_S = 120.0  # three PNGs take ≈ 1 s; this is for a machine busy with other work
+STOP_TIMEOUT_S = 5.0
 
 
-def _serve(conn: Connection) -> None:
-    """The plot process: import the drawing stack, draw one run's plots, answer, exit."""
+def serve(fd: int) -> None:
+    """The plot process (`fd`: its end of the socket pair): import the drawing stack, draw one run's
+    plots, answer, exit."""
     from plc.record.figures import preload
 
+    conn = Connection(fd)
     preload()
     try:
         msg = conn.recv()
@@ -53,18 +66,24 @@ def _serve(conn: Connection) -> None:
 class RunPlotter:
     def __init__(self) -> None:
         self._conn: Connection | None = None
-        self._proc: mp.process.BaseProcess | None = None
+        self._proc: subprocess.Popen | None = None
         self._request: tuple[Path, dict, Columns] | None = None
+        self._sender: threading.Thread | None = None
+        self._send_error: Exception | None = None
+        ours, theirs = socket.socketpair()
         try:
-            ctx = mp.get_context("spawn")
-            self._conn, child = ctx.Pipe()
-            self._proc = ctx.Process(target=_serve, args=(child,), name="cablecell-plots", daemon=True)
+            root = str(Path(plc.__file__).resolve().parent.parent)  # the plc this process runs
+            env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
             with sigint_ignored():  # a terminal's Ctrl-C is for the run: it stops us in order
-                self._proc.start()
-            child.close()
-        except (OSError, AssertionError) as exc:  # AssertionError: a daemonic process may not have children
+                self._proc = subprocess.Popen(
+                    [sys.executable, "-P", "-c", f"from plc.record.plotter import serve; serve({theirs.fileno()})"],
+                    pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL)
+            self._conn = Connection(ours.detach())
+        except OSError as exc:
+            ours.close()
             log.warning("plots drawn in this process: the plot process did not start (%s)", exc)
-            self.close()
+        finally:
+            theirs.close()
 
     def draw(self, out_dir: Path, summary: dict, trace: Columns) -> None:
         """Hand the plots over; wait() collects them (or draws them here)."""
@@ -73,17 +92,30 @@ class RunPlotter:
             return
         names = plot_columns(trace.columns)
         subset = Trace(names, {n: np.asarray(trace.column(n)) for n in names})
+        # sent from a thread: the pipe holds 64 KiB of the ≈ 1 MB, so a send blocks until the plot process
+        # reads, and this process has trace.csv to write meanwhile (a blocked write releases the GIL)
+        self._sender = threading.Thread(target=self._send, args=((out_dir, summary, subset),),
+                                        name="cablecell-plot-send", daemon=True)
+        self._sender.start()
+
+    def _send(self, request: tuple[Path, dict, Trace]) -> None:
+        assert self._conn is not None  # draw() starts this only with the pipe open; wait() joins it first
         try:
-            self._conn.send((out_dir, summary, subset))
+            self._conn.send(request)
         except (OSError, ValueError) as exc:
-            log.warning("plots drawn in this process: the plot process is gone (%s)", exc)
-            self.close()
+            self._send_error = exc
 
     def wait(self) -> list[str]:
         """The plot files written (names in the run directory), by the plot process or here."""
         if self._request is None:
             raise RuntimeError("RunPlotter.wait() before draw()")
         reply = None
+        if self._sender is not None:
+            self._sender.join()
+            self._sender = None
+            if self._send_error is not None:
+                log.warning("plots drawn in this process: the plot process is gone (%s)", self._send_error)
+                self.close()
         if self._conn is not None:
             try:
                 if self._conn.poll(DRAW_TIMEOUT_S):
@@ -101,15 +133,21 @@ class RunPlotter:
         return write_run_plots(*self._request)
 
     def close(self) -> None:
-        """Stop the process (it exits by itself after answering) and release the pipe."""
+        """Stop the process (it exits by itself after answering, or when its end of the socket closes)."""
+        if self._sender is not None:
+            if self._sender.is_alive() and self._proc is not None:
+                self._proc.kill()  # a send still in flight (the run failed after draw()): ends it with EPIPE
+            self._sender.join()
+            self._sender = None
         if self._conn is not None:
             with contextlib.suppress(OSError, ValueError):
                 self._conn.send(None)  # not needed any more (a run that failed before its summary)
             self._conn.close()
             self._conn = None
         if self._proc is not None:
-            self._proc.join(5.0)
-            if self._proc.is_alive():
+            try:
+                self._proc.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
                 self._proc.kill()
-                self._proc.join()
+                self._proc.wait()
             self._proc = None

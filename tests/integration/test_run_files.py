@@ -151,7 +151,7 @@ def test_the_plot_process_draws_in_a_process_of_its_own(tmp_path, caplog):
     summary, trace = _plotted_run()
     plotter = RunPlotter()
     try:
-        assert plotter._proc is not None and plotter._proc.pid != os.getpid() and plotter._proc.is_alive()
+        assert plotter._proc is not None and plotter._proc.pid != os.getpid() and plotter._proc.poll() is None
         plotter.draw(tmp_path, summary, trace)
         assert sorted(plotter.wait()) == sorted(PLOTS)
     finally:
@@ -169,7 +169,7 @@ def test_a_plot_process_that_died_leaves_the_plots_to_the_run(tmp_path, caplog):
     try:
         assert plotter._proc is not None
         plotter._proc.kill()  # as the OOM killer would
-        plotter._proc.join()
+        plotter._proc.wait()
         plotter.draw(tmp_path, summary, trace)
         assert sorted(plotter.wait()) == sorted(PLOTS)
     finally:

@@ -4,5 +4,5 @@ import sys
 
 from plc.app.cli import main
 
-if __name__ == "__main__":  # not when a spawned process (the plot process, the virtual cell) imports it
+if __name__ == "__main__":  # not when a spawned process (the virtual cell's plant process) imports it
     sys.exit(main())

@@ -8,8 +8,8 @@ once now and then (the host preempts the VM): the plant process then catches up 
 back with the last commands, and with the real cell's 20 ms status timeout and 100 ms command
 timeout a 150 ms stall ended the cycle (drive_stale, or the VESCs released the cables: cable_slack).
 Measured with every process of a cycle stopped (SIGSTOP) for 150, 250 and 400 ms about every
-second: with the real timeouts 3 of 3 cycles failed at 150 ms; with these, 10 of 10 completed. The
-watchdogs, timeouts and staleness monitors themselves are tested on their own
+second: with the real timeouts 3 of 3 cycles failed at 150 ms; with these, 9 of 9 completed (250 and
+400 ms stalls). The watchdogs, timeouts and staleness monitors themselves are tested on their own
 (tests/integration/test_runtime.py, test_faults.py's blocked-scan and stale cases, test_hw_virtual's
 status-loss and ADS cases).
 """

@@ -112,6 +112,8 @@ class Ua:
         finally:
             self.loop.call_soon_threadsafe(self.loop.stop)
             self._thread.join(WAIT_S)
+            if not self._thread.is_alive():
+                self.loop.close()  # else the collector closes it later and warns (PytestUnraisableExceptionWarning)
 
 
 class Line:

@@ -20,7 +20,6 @@ sweep's runs, many per process and often in a worker's daemonic process, draw in
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import socket
@@ -53,9 +52,7 @@ def serve(fd: int) -> None:
     try:
         msg = conn.recv()
     except EOFError:
-        return  # the run ended without plots (it failed before its summary)
-    if msg is None:
-        return
+        return  # the run ended without asking for plots
     out_dir, summary, trace = msg
     try:
         conn.send(("ok", write_run_plots(out_dir, summary, trace)))
@@ -70,6 +67,7 @@ class RunPlotter:
         self._request: tuple[Path, dict, Columns] | None = None
         self._sender: threading.Thread | None = None
         self._send_error: Exception | None = None
+        self._answered = False
         ours, theirs = socket.socketpair()
         try:
             root = str(Path(plc.__file__).resolve().parent.parent)  # the plc this process runs
@@ -120,6 +118,7 @@ class RunPlotter:
             try:
                 if self._conn.poll(DRAW_TIMEOUT_S):
                     reply = self._conn.recv()
+                    self._answered = True
                 else:
                     log.warning("plots drawn in this process: the plot process took over %.0f s", DRAW_TIMEOUT_S)
             except (EOFError, OSError) as exc:
@@ -133,15 +132,14 @@ class RunPlotter:
         return write_run_plots(*self._request)
 
     def close(self) -> None:
-        """Stop the process (it exits by itself after answering, or when its end of the socket closes)."""
+        """Stop the process: it exits by itself once it has answered; otherwise nothing it holds is needed
+        (no plots were asked for, or they are being drawn here), so it is killed at once."""
+        if self._proc is not None and not self._answered:
+            self._proc.kill()  # also ends a send still in flight (the run failed after draw()) with EPIPE
         if self._sender is not None:
-            if self._sender.is_alive() and self._proc is not None:
-                self._proc.kill()  # a send still in flight (the run failed after draw()): ends it with EPIPE
             self._sender.join()
             self._sender = None
         if self._conn is not None:
-            with contextlib.suppress(OSError, ValueError):
-                self._conn.send(None)  # not needed any more (a run that failed before its summary)
             self._conn.close()
             self._conn = None
         if self._proc is not None:

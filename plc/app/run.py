@@ -3,7 +3,6 @@ run directory (config.yaml, summary.json, trace.csv, report.md, plots)."""
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import time
 from dataclasses import dataclass
@@ -103,15 +102,17 @@ def run_cycle(cfg: CellConfig, controller: str = "swing", target_kind: str = "fm
               plot_process: bool = False) -> RunResult:
     """One pick-and-place cycle; writes the run directory when out_dir is given. `plot_process`: its
     plots are drawn by a process of their own while trace.csv is written (plc/record/plotter.py)."""
-    with contextlib.ExitStack() as stack:
-        plotter = None
-        if plot_process and out_dir is not None:
-            from plc.record.plotter import RunPlotter
+    plotter = None
+    if plot_process and out_dir is not None:
+        from plc.record.plotter import RunPlotter
 
-            plotter = RunPlotter()
-            stack.callback(plotter.close)
+        plotter = RunPlotter()
+    try:
         return _run_cycle(cfg, controller, target_kind, out_dir, injections, progress, can_log, ptp_total_s, target,
                           plotter)
+    finally:
+        if plotter is not None:
+            plotter.close()
 
 
 def _run_cycle(cfg: CellConfig, controller: str, target_kind: str, out_dir: Path | None,

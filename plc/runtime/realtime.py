@@ -55,7 +55,7 @@ def enter(scan: Scan) -> Realtime | None:
         if chosen not in affinity:
             raise OSError(f"CPU {chosen} is not among this process's CPUs {cpus}")
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, PermissionError) as exc:
+    except OSError as exc:  # PermissionError among them
         log.warning("scan.realtime: SCHED_FIFO priority %d not permitted (%s); running the plain paced scan",
                     priority, exc)
         return None

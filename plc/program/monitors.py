@@ -49,26 +49,42 @@ class Firing:
         return isinstance(self.event, FaultCode)
 
 
-def _compile(m: Monitor) -> Callable[[Estimator], bool]:
-    """One closure per monitor, built once: the scan evaluates ~10 of them every millisecond."""
-    sig, when, bound_fn = m.signal, m.when, m.bound_fn
-    test: Callable[[Estimator], bool]
-    if bound_fn is not None:
-        test = (lambda e: sig(e) > bound_fn(e)) if m.above is not None else (lambda e: sig(e) < bound_fn(e))
-    elif m.above is not None and m.below is not None:
-        lo, hi = m.above, m.below
-        test = lambda e: lo < sig(e) < hi  # noqa: E731
-    elif m.above is not None:
-        above = m.above
-        test = lambda e: sig(e) > above  # noqa: E731
-    elif m.below is not None:
-        below = m.below
-        test = lambda e: sig(e) < below  # noqa: E731
-    else:
-        test = lambda e: True  # noqa: E731
-    if when is None:
-        return test
-    return lambda e: test(e) and when(e)
+Evaluator = Callable[[Estimator, float], list[Firing]]
+
+
+def _state_evaluator(state: int, entries: list[tuple[Monitor, TON | None]]) -> Evaluator:
+    """The monitors of one state as one generated function, built once at start-up: each monitor's
+    signal, bound, predicate and hold timer written out in line (a closure per monitor cost a call
+    per monitor and scan, and the scan evaluates ~10 of them every millisecond). The order is the
+    bank's: the signal first, then the bound, then the predicate, then the timer; a firing carries
+    the value its bound was tested with."""
+    ns: dict[str, object] = {"Firing": Firing}
+    body = ["def evaluate(e, t):", "    fired = []"]
+    for i, (m, ton) in enumerate(entries):
+        ns.update({f"s{i}": m.signal, f"w{i}": m.when, f"f{i}": m.bound_fn, f"lo{i}": m.above, f"hi{i}": m.below,
+                   f"T{i}": ton, f"E{i}": m.event, f"N{i}": m.name})
+        if m.bound_fn is not None:
+            test = f"v > f{i}(e)" if m.above is not None else f"v < f{i}(e)"
+        elif m.above is not None and m.below is not None:
+            test = f"lo{i} < v < hi{i}"
+        elif m.above is not None:
+            test = f"v > lo{i}"
+        elif m.below is not None:
+            test = f"v < hi{i}"
+        else:
+            test = ""  # no bound: the predicate alone decides, the signal is read for the firing only
+        if test:
+            body.append(f"    v = s{i}(e)")
+            cond = f"{test} and w{i}(e)" if m.when is not None else test
+        else:
+            cond = f"w{i}(e)" if m.when is not None else "True"
+        body.append(f"    h = {cond}")
+        if ton is not None:  # a timer at rest that sees False stays at rest: not called
+            body += [f"    if h or T{i}.IN:", f"        h = T{i}(h, t)"]
+        body += ["    if h:", f"        fired.append(Firing(E{i}, N{i}, t, {'v' if test else f's{i}(e)'}))"]
+    body.append("    return fired")
+    exec(compile("\n".join(body), f"<monitors of state {state}>", "exec"), ns)  # noqa: S102 (our own text)
+    return ns["evaluate"]  # type: ignore[return-value]
 
 
 class MonitorBank:
@@ -77,9 +93,9 @@ class MonitorBank:
     def __init__(self, monitors: list[Monitor]):
         self.monitors = monitors
         self._timers = [TON(m.hold_s) for m in monitors]
-        entries = [(m, _compile(m), t if m.hold_s > 0 else None) for m, t in zip(monitors, self._timers, strict=True)]
+        entries = [(m, t if m.hold_s > 0 else None) for m, t in zip(monitors, self._timers, strict=True)]
         states = {s for m in monitors for s in m.states}
-        self._by_state = {s: [entry for entry in entries if s in entry[0].states] for s in states}
+        self._by_state = {s: _state_evaluator(s, [entry for entry in entries if s in entry[0].states]) for s in states}
         self._resets = {s: [m.reset for m in monitors if s in m.states and m.reset is not None] for s in states}
         self._state: int | None = None
 
@@ -89,14 +105,8 @@ class MonitorBank:
             for clear in self._resets.get(state, ()):
                 clear()
             self._state = state
-        fired: list[Firing] = []
-        for m, test, ton in self._by_state.get(state, ()):
-            hit = test(est)
-            if ton is not None and (hit or ton.IN):  # a timer at rest that sees False stays at rest
-                hit = ton(hit, t_s)
-            if hit:
-                fired.append(Firing(m.event, m.name, t_s, m.signal(est)))
-        return fired
+        evaluate = self._by_state.get(state)
+        return evaluate(est, t_s) if evaluate is not None else []
 
     def reset(self) -> None:
         for ton in self._timers:

@@ -65,6 +65,46 @@ def test_a_monitor_holds_and_its_memory_is_cleared_on_entry(cfg: CellConfig) -> 
     assert cleared == [1, 1]  # entered again: memory and hold time start anew
 
 
+def test_each_bound_shape_fires_as_specified(cfg: CellConfig) -> None:
+    """The bank's generated evaluator against the monitor's own definition: a bound above, below, a
+    band, a bound worked out per scan, a predicate alone, with and without a hold time; a firing
+    carries the signal's value."""
+    s = frozenset({TaskState.SLIDE})
+    gate = {"open": True}
+    monitors = [
+        Monitor(TaskEvent.LIFTED, "above", lambda e: e.x, s, above=0.5),
+        Monitor(TaskEvent.APEX, "below", lambda e: e.x, s, below=0.2),
+        Monitor(TaskEvent.IMPACT, "band", lambda e: e.x, s, above=0.3, below=0.6),
+        Monitor(TaskEvent.CLEARED, "bound above", lambda e: e.x, s, above=0.0, bound_fn=lambda e: e.y),
+        Monitor(TaskEvent.CONTACT, "bound below", lambda e: e.x, s, below=0.0, bound_fn=lambda e: e.y),
+        Monitor(TaskEvent.PLACED, "predicate", lambda e: e.x, s, when=lambda e: gate["open"]),
+        Monitor(FaultCode.TENSION_LIMIT, "held above, gated", lambda e: e.x, s, above=0.5, hold_s=0.02,
+                when=lambda e: gate["open"]),
+    ]
+    bank = MonitorBank(monitors)
+    est = Estimator(cfg, PtpProgram(cfg).geo)
+    est.y = 0.4
+    seen = []
+    for i, (x, open_) in enumerate([(0.1, True), (0.55, True), (0.7, True), (0.7, False), (0.7, True),
+                                    (0.7, True), (0.7, True), (0.35, False)]):
+        est.x, gate["open"] = x, open_
+        seen.append([(f.name, f.value, f.t_s) for f in bank.evaluate(est, TaskState.SLIDE, i * 0.01)])
+    names = [[n for n, _, _ in fired] for fired in seen]
+    assert names == [
+        ["below", "bound below", "predicate"],
+        ["above", "band", "bound above", "predicate"],
+        ["above", "bound above", "predicate"],
+        ["above", "bound above"],  # the gate closed: predicate and held monitor reset
+        ["above", "bound above", "predicate"],  # the hold starts again at t = 0.04
+        ["above", "bound above", "predicate"],
+        ["above", "bound above", "predicate", "held above, gated"],  # held 0.02 s
+        ["band", "bound below"],
+    ]
+    assert all(value == [0.1, 0.55, 0.7, 0.7, 0.7, 0.7, 0.7, 0.35][i] for i, fired in enumerate(seen)
+               for _, value, _ in fired)
+    assert seen[6][-1][2] == 0.06
+
+
 def test_the_impact_filter_restarts_when_the_top_brake_releases(cfg: CellConfig) -> None:
     """While the top brake holds, the filtered current follows the current; at the release the
     filter restarts at the present current, so the motion's start is no step."""

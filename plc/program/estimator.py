@@ -7,6 +7,7 @@ Never the plant's ground truth.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 from plc.config.schema import CellConfig
@@ -67,6 +68,7 @@ class Estimator:
         # forward kinematics from the top and half-plane side encoder lengths (valid while both are taut)
         self.fk_x = self.fk_y = 0.0
         self.fk_valid = False
+        self._fk_key: tuple[int, float, float] | None = None  # (side, top length, side length) solved for
         self.drive_age_s = 0.0
         self.drive_fault = False
         self.io_fault = 0
@@ -105,12 +107,14 @@ class Estimator:
         signed_n, tension, fast_signed, tension_fast = (self._tension_signed_N, self.tension_N,
                                                         self._tension_fast_signed_N, self.tension_fast_N)
         peak, current, brake = self.tension_peak_N, self.current, self.brake
+        drive_age = -math.inf  # the oldest of the three, as max() of them
+        drive_fault = False
         for k, fb, model in zip((0, 1, 2), m, self._tension_model, strict=True):
-            w = fb.speed_rad_s
-            length[k] = length0[k] - c[k] * (fb.angle_rad - angle0[k])
+            angle, w, i_k, _, _, braked, age, fault = fb  # one unpack: a field by name costs a lookup each
+            length[k] = length0[k] - c[k] * (angle - angle0[k])
             kt, inertia, c0, per_nm = model
             accel = (w - speed[k]) / step
-            raw = (kt * fb.current_A - inertia * accel - c0) * per_nm
+            raw = (kt * i_k - inertia * accel - c0) * per_nm
             sk = signed_n[k]
             signed = sk + (raw - sk) * a
             signed_n[k] = signed
@@ -123,14 +127,21 @@ class Estimator:
             if tk > peak[k]:
                 peak[k] = tk
             speed[k] = w
-            current[k] = fb.current_A
-            brake[k] = fb.brake_engaged
+            current[k] = i_k
+            brake[k] = braked
+            if age > drive_age:
+                drive_age = age
+            drive_fault = drive_fault or fault
         if self.calibrated:
+            # forward kinematics only when its two lengths moved (held by the brakes, they do not)
             side = self.geo.side_in_half_plane(self.x)
-            p = self.geo.intersect(0, self.length[0], side, self.length[side])
-            self.fk_valid = p is not None
-            if p is not None:
-                self.fk_x, self.fk_y = p
+            key = (side, length[0], length[side])
+            if key != self._fk_key:
+                self._fk_key = key
+                p = self.geo.intersect(0, length[0], side, length[side])
+                self.fk_valid = p is not None
+                if p is not None:
+                    self.fk_x, self.fk_y = p
         i_top = img.top.current_A
         self.top_current_filt += (i_top - self.top_current_filt) * (
             min(1.0, dt / self.current_tau_s) if late else self._current_alpha)
@@ -138,8 +149,8 @@ class Estimator:
         if released:
             self.top_release_t_s = img.t_s
             self.top_current_filt, self.top_current_dev = i_top, 0.0
-        self.drive_age_s = max(img.top.age_s, img.left.age_s, img.right.age_s)
-        self.drive_fault = img.top.fault or img.left.fault or img.right.fault
+        self.drive_age_s = drive_age
+        self.drive_fault = drive_fault
         self.io_fault = img.io_fault
 
     def slack_m(self, k: int) -> float:

@@ -27,7 +27,7 @@ from plc.control.profiles import Trapezoid, trapezoid_for_duration
 from plc.core.images import InputImage, OutputImage
 from plc.methods.lift import Lift
 from plc.program.estimator import Estimator
-from plc.program.frame import Program
+from plc.program.frame import Program, Table
 from plc.program.fsm import TaskEvent
 from plc.program.fsm import TaskState as S
 from plc.program.monitors import Monitor
@@ -47,7 +47,7 @@ class PtpProgram(Program):
     method = "ptp"
     MOVES = {S.LIFT: TaskEvent.LIFTED, S.TRANSPORT: TaskEvent.APEX, S.DROP: TaskEvent.CLEARED,
              S.SHIFT: TaskEvent.CONTACT, S.PLACE: TaskEvent.PLACED}  # the paper merges 3→4 and 4→5
-    table = {(S.STARTUP, TaskEvent.OPERATIONAL): S.LIFT, (S.LIFT, TaskEvent.LIFTED): S.TRANSPORT,
+    table: Table = {(S.STARTUP, TaskEvent.OPERATIONAL): S.LIFT, (S.LIFT, TaskEvent.LIFTED): S.TRANSPORT,
              (S.TRANSPORT, TaskEvent.APEX): S.DROP, (S.DROP, TaskEvent.CLEARED): S.SHIFT,
              (S.SHIFT, TaskEvent.CONTACT): S.PLACE, (S.PLACE, TaskEvent.PLACED): S.DONE,
              (S.LIFT, TaskEvent.OVERLOAD): S.SETDOWN}  # the paper variant's lift estimates the mass

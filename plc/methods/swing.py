@@ -18,7 +18,7 @@ from plc.core.images import InputImage, MotorCommand, OutputImage
 from plc.methods.lift import Lift
 from plc.program.brakes import DwellLatch, hysteresis
 from plc.program.estimator import Estimator
-from plc.program.frame import Program
+from plc.program.frame import Program, Table
 from plc.program.fsm import TaskEvent
 from plc.program.fsm import TaskState as S
 from plc.program.monitors import Monitor
@@ -56,7 +56,7 @@ class ApexDetector:
 
 class SwingProgram(Program):
     method = "swing"
-    table = {
+    table: Table = {
         (S.STARTUP, TaskEvent.OPERATIONAL): S.LIFT,
         (S.LIFT, TaskEvent.LIFTED): S.SWING,
         (S.SWING, TaskEvent.APEX): S.DROP,

@@ -1,13 +1,12 @@
 """The scan's hot path compiled to C with mypyc, measured against the interpreted checkout
 (issue 18, goal 1: is compiling the program the way to 100x real time?).
 
-Copies this checkout's plc, fmu, hw and config into a temporary directory, compiles the modules of the
-scan's hot path there with mypyc (it ships with mypy, a test extra; gcc and setuptools needed),
-then runs the default swing and PTP cycles with each tree in interleaved child processes:
+Builds (or finds in the cache) the compiled tree that `CABLECELL_NATIVE=1` runs on
+(plc/app/native.py: a copy of the packages with the scan's hot path compiled by mypyc, a test
+extra), then runs the default swing and PTP cycles with each tree in interleaved child processes:
 the traces must be the same bytes, and it prints the scan loop's real-time factor and the
-program's per-scan p50 for both, with their ratio, beside the goals. The checkout itself is not
-touched: a compiled module beside its source would shadow every later edit of that source.
-Run: python benchmarks/bench_native.py [PAIRS]   (about 1 min to compile, 20 s per pair)
+program's per-scan p50 for both, with their ratio, beside the goals.
+Run: python benchmarks/bench_native.py [PAIRS]   (about 1 min to compile once, 20 s per pair)
 """
 
 from __future__ import annotations
@@ -15,46 +14,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
-import textwrap
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-# what every scan runs: the program (estimator, monitors, FSM, the methods' specs), the control maths,
-# the energy meter and the runtime's loop; FmuTarget stays interpreted (its cost is the ctypes calls)
-HOT_MODULES = (
-    "plc/program/estimator.py", "plc/program/frame.py", "plc/program/monitors.py", "plc/program/fsm.py",
-    "plc/program/spec.py", "plc/program/brakes.py", "plc/methods/swing.py", "plc/methods/ptp.py",
-    "plc/methods/lift.py", "plc/control/cartesian.py", "plc/control/commands.py", "plc/control/kinematics.py",
-    "plc/control/profiles.py", "plc/control/rating.py", "plc/control/feasibility.py", "plc/core/iec.py",
-    "plc/record/energy.py", "plc/runtime/scan.py",
-)
-SETUP = textwrap.dedent("""\
-    import sys
-    from mypyc.build import mypycify
-    from setuptools import setup
-    setup(name="cablecell-native-bench", py_modules=[], packages=[], ext_modules=mypycify(sys.argv.pop(1).split(",")))
-    """)
-
-
-def build(tree: Path) -> None:
-    """A copy of the checkout's packages in `tree`, the hot modules compiled in place."""
-    skip = shutil.ignore_patterns("__pycache__", "*.so", "*.pyc")
-    for package in ("plc", "fmu", "hw", "config"):
-        shutil.copytree(ROOT / package, tree / package, ignore=skip)
-    (tree / "setup_native.py").write_text(SETUP)
-    print(f"compiling {len(HOT_MODULES)} modules with mypyc ...", flush=True)
-    done = subprocess.run([sys.executable, "setup_native.py", ",".join(HOT_MODULES), "build_ext", "--inplace"],
-                          cwd=tree, capture_output=True, text=True)
-    if done.returncode != 0:
-        sys.exit("mypyc build failed:\n" + "\n".join((done.stdout + done.stderr).splitlines()[-20:]))
-    missing = [m for m in HOT_MODULES if not list((tree / m).parent.glob(Path(m).stem + ".*.so"))]
-    if missing:
-        sys.exit(f"mypyc built no extension for {missing}")
 
 
 def measure() -> None:
@@ -89,9 +55,11 @@ def run_child(tree: Path, cwd: Path) -> dict:
 
 
 def main(pairs: int) -> None:
+    from plc.app.native import ensure_tree
+
+    tree = ensure_tree(ROOT)
+    print(f"compiled tree: {tree}", flush=True)
     with tempfile.TemporaryDirectory(prefix="cablecell-native-") as tmp:
-        tree = Path(tmp) / "tree"
-        build(tree)
         results: dict[str, list[dict]] = {"interpreted": [], "compiled": []}
         for i in range(pairs):  # interleaved: the VM's speed drifts by more than the pairs differ
             for name, path in (("interpreted", ROOT), ("compiled", tree)):

@@ -8,7 +8,7 @@ import sys
 import textwrap
 from typing import NoReturn
 
-from plc.app.exits import EXIT_INTERRUPTED
+from plc.app.exits import EXIT_CONFIG, EXIT_INTERRUPTED
 from plc.app.verbs import verbs
 
 
@@ -37,6 +37,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # the `cablecell` process itself (not a caller's main([...])): it may re-execute
+        from plc.app.native import NativeError, reexec_if_asked
+
+        try:
+            reexec_if_asked()
+        except NativeError as exc:
+            print(f"cablecell: {exc}", file=sys.stderr)
+            return EXIT_CONFIG
     args = _parser().parse_args(argv)
     try:
         return int(args._verb.run(args))

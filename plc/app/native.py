@@ -75,14 +75,17 @@ def tree_path(root: Path = ROOT) -> Path:
     return cache_dir() / f"native-{sources_hash(root)}"
 
 
-def compile_tree(tree: Path, root: Path = ROOT) -> None:
-    """Copy the packages of `root` into `tree` (a new directory) and compile HOT_MODULES there."""
+def compile_tree(tree: Path, log: Path, root: Path = ROOT) -> None:
+    """Copy the packages of `root` into `tree` (a new directory) and compile HOT_MODULES there; the
+    compiler's output goes to `log` when it fails."""
     for package in PACKAGES:
         if (root / package).is_dir():
             shutil.copytree(root / package, tree / package, ignore=_SKIP)
     if (root / "config").is_dir():
         (tree / "config").symlink_to(root / "config", target_is_directory=True)
     (tree / "setup_native.py").write_text(_SETUP)
+    # mypyc type-checks what it compiles: the libraries without type information are taken as they come
+    (tree / "mypy.ini").write_text("[mypy]\nignore_missing_imports = True\n")
     env = {**os.environ, "CFLAGS": (os.environ.get("CFLAGS", "") + " -ffp-contract=off").strip()}
     try:
         done = subprocess.run([sys.executable, "setup_native.py", ",".join(HOT_MODULES), "build_ext", "--inplace"],
@@ -91,8 +94,8 @@ def compile_tree(tree: Path, root: Path = ROOT) -> None:
         raise NativeError(f"cannot run the mypyc build: {exc}") from None
     if done.returncode != 0:
         last = [line for line in (done.stdout + done.stderr).splitlines() if line.strip()][-1:] or ["no output"]
-        (tree / "build.log").write_text(done.stdout + done.stderr)
-        raise NativeError(f"the mypyc build failed ({last[0].strip()[:200]}; whole log: {tree / 'build.log'})")
+        log.write_text(done.stdout + done.stderr)
+        raise NativeError(f"the mypyc build failed ({last[0].strip()[:200]}; whole log: {log})")
     missing = [m for m in HOT_MODULES if not list((tree / m).parent.glob(Path(m).stem + ".*.so"))]
     if missing:
         raise NativeError(f"the mypyc build made no extension for {', '.join(missing)}")
@@ -117,7 +120,7 @@ def ensure_tree(root: Path = ROOT) -> Path:
                       "about a minute) ...", file=sys.stderr, flush=True)
                 staging = Path(tempfile.mkdtemp(prefix=path.name + ".", dir=path.parent))
                 try:
-                    compile_tree(staging / "tree", root)
+                    compile_tree(staging / "tree", path.with_name(path.name + ".log"), root)
                     (staging / "tree").rename(path)
                 finally:
                     shutil.rmtree(staging, ignore_errors=True)

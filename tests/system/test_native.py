@@ -10,7 +10,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from plc.app.native import ENV_SWITCH, ENV_TREE, HOT_MODULES, PACKAGES, ROOT, sources_hash
+import pytest
+
+from plc.app.native import ENV_SWITCH, ENV_TREE, HOT_MODULES, PACKAGES, ROOT, NativeError, compile_tree, sources_hash
 from plc.app.run import run_cycle
 from plc.config.schema import load_config
 
@@ -41,12 +43,29 @@ def test_a_bad_switch_value_is_one_line_and_exit_2(tmp_path: Path) -> None:
     assert not (tmp_path / "run").exists()
 
 
+def _copy(root: Path) -> None:
+    for package in PACKAGES:
+        shutil.copytree(ROOT / package, root / package, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+
+
 def test_an_edited_source_gets_a_tree_of_its_own(tmp_path: Path) -> None:
     """The tree is keyed by every source it is built from: an edit can never run an older binary."""
-    for package in PACKAGES:
-        shutil.copytree(ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+    _copy(tmp_path)
     before = sources_hash(tmp_path)
     assert before == sources_hash(ROOT)
     with open(tmp_path / HOT_MODULES[0], "a") as fh:
         fh.write("# edited\n")
     assert sources_hash(tmp_path) != before
+
+
+def test_a_failed_build_is_one_line_naming_its_log(tmp_path: Path) -> None:
+    """mypyc refuses what does not type-check: the error says so in one line and keeps the log."""
+    root = tmp_path / "src"
+    _copy(root)
+    with open(root / HOT_MODULES[0], "a") as fh:
+        fh.write("\nNOT_A_NUMBER: int = 'text'\n")
+    log = tmp_path / "build.log"
+    with pytest.raises(NativeError, match="the mypyc build failed") as failed:
+        compile_tree(tmp_path / "tree", log, root)
+    assert len(str(failed.value).splitlines()) == 1 and str(log) in str(failed.value)
+    assert "NOT_A_NUMBER" in log.read_text() or "Incompatible types in assignment" in log.read_text()

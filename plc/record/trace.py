@@ -154,8 +154,8 @@ class Trace:
 
 def read_trace(path: Path, keep_text: bool = False) -> Trace:
     """trace.csv → columns of int64 / float64, exactly the CSV's values (and its cells as text with
-    keep_text). A partial last line (a run killed while writing) is dropped; a malformed line anywhere
-    else is a TraceError."""
+    keep_text). A last line without its newline (a run killed while writing) is dropped; a malformed line
+    anywhere else is a TraceError."""
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
@@ -173,8 +173,10 @@ def read_trace(path: Path, keep_text: bool = False) -> Trace:
     if "t" not in header:
         raise TraceError(f"{path}: no time column 't' in the header")
     dropped = False
-    if rows and not complete and len(rows[-1]) != len(header):
-        rows.pop()  # a run killed while writing: the last line stops part way
+    if rows and not complete:
+        # a run killed while writing: the writer ends every row with its newline, so a last line
+        # without one stopped part way — even with every comma there, its last value may be cut short
+        rows.pop()
         dropped = True
     for i, row in enumerate(rows):
         if len(row) != len(header):

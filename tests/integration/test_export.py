@@ -14,6 +14,7 @@ from plc.app.run import run_cycle
 from plc.config.schema import load_config
 from plc.core.images import INPUT_COLUMNS, OUTPUT_COLUMNS
 from plc.record.export import ExportError, export_run
+from plc.record.trace import read_trace
 from plc.record.units import UnitError, column_unit
 
 INT_COLUMNS = ("state", "monitor", "top.brake_engaged", "camera.frame", "left.mode", "right.brake_coil",
@@ -228,6 +229,17 @@ def test_a_killed_runs_partial_last_line_is_dropped_and_said(run, tmp_path):
 
     with MDF(export_run(d, "mdf4")) as m:
         assert len(m.get("truth.y").samples) == 50
+
+
+def test_a_last_row_without_its_newline_is_dropped_too(run, tmp_path):
+    """Every comma there but the newline missing: the write stopped in the row's last value or just
+    after it, and which cannot be told (0.1234 of 0.123456), so the row is not taken."""
+    src = run[0] / "trace.csv"
+    with open(src) as fh:
+        lines = [next(fh) for _ in range(52)]
+    (tmp_path / "trace.csv").write_text("".join(lines[:51]) + lines[51][:-1])  # only the newline gone
+    back = read_trace(tmp_path / "trace.csv")
+    assert back.dropped_partial_row and back.scans == 50
 
 
 def test_a_malformed_value_names_line_and_column(run, tmp_path):

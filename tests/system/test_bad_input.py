@@ -30,6 +30,7 @@ from plc.config.schema import CONFIG_DIR, ConfigError, load_config
 from plc.line.modbus_server import LineServer
 from plc.line.packml import State
 from plc.line.registers import IR_COUNT, CellStatus, encode_status
+from plc.record.trace import read_trace
 
 REPO = Path(__file__).resolve().parents[2]
 UNIT = 1  # config/line.yaml device_id
@@ -360,17 +361,24 @@ def test_raw_garbage_on_a_socket_then_a_valid_request_on_another(server: LineSer
 
 
 # -- traces and summaries ------------------------------------------------------------------------------
-def _check_trace(path: Path) -> int:
-    """Header + complete rows only; returns the number of data rows."""
+def _check_trace(path: Path, killed: bool = False) -> int:
+    """Header + complete rows; returns the number of complete data rows. `killed`: the last line may
+    stop part way — Linux ends a write(2) that SIGKILL interrupts at the page it has reached — and
+    read_trace() must then drop it and keep every complete row."""
     text = path.read_text()
-    assert text.endswith("\n"), "trace ends in a partial row"
-    lines = text.splitlines()
+    lines = text.split("\n")
+    partial = lines.pop()  # "" after the last newline when the file ends in a whole row
     header = lines[0].split(",")
     assert header[:3] == ["t", "state", "monitor"]
     for k, line in enumerate(lines[1:], start=1):
         cells = line.split(",")
         assert len(cells) == len(header), f"row {k} has {len(cells)} of {len(header)} columns"
         float(cells[0])
+    if partial:
+        assert killed, "trace ends in a partial row"
+        assert len(partial.split(",")) <= len(header)
+        back = read_trace(path)
+        assert back.dropped_partial_row and back.scans == len(lines) - 1
     return len(lines) - 1
 
 
@@ -417,7 +425,7 @@ def test_trace_readable_after_sigkill_mid_cycle(tmp_path: Path, blocked: bool) -
         if p.poll() is None:
             p.kill()
             p.wait(timeout=10)
-    rows = _check_trace(trace)
+    rows = _check_trace(trace, killed=True)
     assert rows > 1
     if blocked:
         assert rows <= 6000  # nothing after the blocked scan at 6 s

@@ -12,6 +12,8 @@ and closes the file (BLF writes its header there): call it once the bus is quiet
 
 from __future__ import annotations
 
+import gzip
+from datetime import datetime
 from pathlib import Path
 
 import can
@@ -49,17 +51,31 @@ def check_can_log_path(path: Path) -> Path:
     return path
 
 
+class AscWriter(can.ASCWriter):
+    """python-can's ASC writer with the header's milliseconds written as three digits: 4.6.1 writes
+    18:29:39.030 as "18:29:39.30", which its own reader (and CANoe) take for 300 ms, so one log in ten
+    started up to 0.9 s late. The format is python-can's own, made to pad."""
+
+    def _format_header_datetime(self, dt: datetime) -> str:
+        return dt.strftime(self.FORMAT_DATE.format(f"{dt.microsecond // 1000:03d}"))
+
+
 class CanLog:
     """A python-can writer chosen by the suffix; call it with every frame (the VESC driver's `logger=`)."""
 
     def __init__(self, path: Path, channel: str):
         path = check_can_log_path(path)
-        writer = MESSAGE_WRITERS[_format(path)]
+        fmt = _format(path)
+        writer = MESSAGE_WRITERS[fmt]
         # candump logs name the channel (a string); the numbered formats default to channel 1
         kwargs = {"channel": channel} if writer is can.CanutilsLogWriter else {}
         self.path = path
         self.frames = 0
-        self._writer = can.Logger(path, **kwargs)
+        if fmt == ".asc":
+            gz = path.suffix.lower() == ".gz"
+            self._writer: can.io.generic.MessageWriter = AscWriter(gzip.open(path, "wt") if gz else path)
+        else:
+            self._writer = can.Logger(path, **kwargs)
 
     def __call__(self, msg: can.Message) -> None:
         msg.channel = None  # one segment, one channel: the writer's (the frame is the driver's, decoded after this)

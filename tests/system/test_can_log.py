@@ -15,7 +15,7 @@ import pytest
 from virtual_cell import tolerant
 from waiting import wait_until
 
-from hw.can_log import CanLog, CanLogError, check_can_log_path
+from hw.can_log import AscWriter, CanLog, CanLogError, check_can_log_path
 from hw.vesc import codec
 from hw.vesc.driver import VescDriver
 from hw.virtual.vesc_emulator import VescEmulator
@@ -26,6 +26,21 @@ LEFT = VescNode(controller_id=11, pole_pairs=7, direction=1)
 RIGHT = VescNode(controller_id=12, pole_pairs=7, direction=-1)
 READERS = {".asc": lambda p: can.ASCReader(p, relative_timestamp=False), ".blf": can.BLFReader,
            ".log": can.CanutilsLogReader}
+
+
+@pytest.mark.parametrize("ms", [3, 30, 300])
+def test_an_asc_logs_start_reads_back_to_the_millisecond(tmp_path, ms):
+    """The ASC start time is written with three digits of milliseconds (python-can 4.6.1 writes 30 ms
+    as ".30", read back as 300 ms): frames logged at a known wall-clock time read back at that time."""
+    t0 = 1797791379.0 + ms / 1000 + 0.000185
+    path = tmp_path / "can.asc"
+    w = AscWriter(path)
+    for k in range(2):
+        w.on_message_received(can.Message(timestamp=t0 + 0.5 * k, arbitration_id=0x123 + k, data=b"\x01",
+                                          is_extended_id=True))
+    w.stop()
+    stamps = [f.timestamp for f in READERS[".asc"](path)]
+    assert len(stamps) == 2 and all(abs(s - (t0 + 0.5 * k)) < 1e-3 for k, s in enumerate(stamps)), stamps
 
 
 @pytest.fixture

@@ -76,7 +76,7 @@ class FmuTarget(Target):
     def start(self) -> None:
         md = read_model_description(str(self.fmu_path))
         self._guid = md.guid
-        self._unzipdir = extract(str(self.fmu_path), unzipdir=tempfile.mkdtemp(prefix="cablecell-plant-"))
+        self._unzipdir = str(extract(str(self.fmu_path), unzipdir=tempfile.mkdtemp(prefix="cablecell-plant-")))
         self._slave = slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
                                         modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
         self._logger = fmi2CallbackLoggerTYPE(self._on_log)

@@ -142,7 +142,7 @@ class Estimator:
                 self.fk_valid = p is not None
                 if p is not None:
                     self.fk_x, self.fk_y = p
-        i_top = img.top.current_A
+        i_top = current[0]  # the top drive's current, taken in the loop above
         self.top_current_filt += (i_top - self.top_current_filt) * (
             min(1.0, dt / self.current_tau_s) if late else self._current_alpha)
         self.top_current_dev = i_top - self.top_current_filt

@@ -111,7 +111,11 @@ class ScanRuntime:
         max_scans = int(round(max_time_s / self.period_s))
         gc_was = gc.isenabled()
         gc.collect()
-        gc.freeze()  # start-up garbage out of the collector's way: no pauses in the loop
+        gc.freeze()  # start-up objects out of any later collection's way
+        # no collector in the loop: a scan's garbage is freed by reference counting (a whole cycle
+        # leaves ~400 objects in reference cycles), while a collection pass walks every image the
+        # trace keeps — measured, 20 % of the loop and two 40 ms pauses per default cycle
+        gc.disable()
         wall0 = time.perf_counter()
         next_progress = 0.0
         try:

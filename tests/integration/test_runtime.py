@@ -78,7 +78,36 @@ def test_paced_mode_keeps_deadlines_and_counts_lateness():
     assert stats.wall_time_s >= 0.049
 
 
-def _paced_run(cfg, hooks):
+def test_no_collection_pauses_a_scan_and_the_collector_is_back_after_the_run():
+    """The cyclic collector would walk every image the trace keeps (pauses of tens of ms at 1 ms
+    scans): in the loop it is off, in co-simulation and paced alike; after the run it is on again."""
+    import gc
+
+    passes: list[int] = []
+
+    def count(phase: str, info: dict) -> None:
+        if phase == "start":
+            passes.append(info["generation"])
+
+    in_loop: list[tuple[bool, int]] = []  # per scan: collector enabled, passes so far
+    hooks = [lambda t: in_loop.append((gc.isenabled(), len(passes)))]
+    cfg = load_config()
+    gc.callbacks.append(count)
+    try:
+        assert gc.isenabled()
+        cosim = _paced_run(cfg, hooks, pace=None, max_time_s=5.0)
+        paced = _paced_run(cfg, hooks)
+    finally:
+        gc.callbacks.remove(count)
+    assert cosim.scans == 5000 and paced.scans == 200 and len(in_loop) == 5200
+    assert not any(enabled for enabled, _ in in_loop)
+    # 5 s of the default cycle allocate far more than the collector's threshold (700 objects): with
+    # it on, passes would have started between the first scan and the last of each run
+    assert in_loop[0][1] == in_loop[4999][1] and in_loop[5000][1] == in_loop[-1][1]
+    assert gc.isenabled()
+
+
+def _paced_run(cfg, hooks, pace: float | None = 20.0, max_time_s: float = 0.2):
     from plc.methods.swing import SwingProgram
     from plc.record.energy import EnergyMeter
     from plc.record.trace import TraceWriter
@@ -88,8 +117,8 @@ def _paced_run(cfg, hooks):
     target.start()
     try:
         rt = ScanRuntime(target, SwingProgram(cfg), EnergyMeter(cfg), TraceWriter(None, (), 1.0), cfg.scan.period_s,
-                         pace=20.0, watchdog_overruns=1000, hooks=hooks, scan_config=cfg.scan)
-        return rt.run(lambda p: False, max_time_s=0.2)
+                         pace=pace, watchdog_overruns=1000, hooks=hooks, scan_config=cfg.scan)
+        return rt.run(lambda p: False, max_time_s=max_time_s)
     finally:
         target.close()
 

@@ -13,10 +13,12 @@ import hashlib
 import os
 import platform
 import re
+import shlex
 import shutil
 import sys
 import tempfile
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -262,20 +264,67 @@ def is_stale(fmu_path: Path, params: Params) -> bool:
     return built_guid(fmu_path) != _guid(params)
 
 
-def ensure_fmu(params: Params, path: Path | None = None) -> Path:
-    """The FMU at `path` (default: the cache, default_fmu_path()) built with these parameter defaults,
-    rebuilt when missing or stale. Concurrent first uses (sweep workers, threads) are safe: the build
-    runs under an exclusive lock on PATH.lock, and whoever gets the lock after another built it finds
-    it fresh and does not build again."""
-    path = Path(path or default_fmu_path())
-    if not is_stale(path, params):
-        return path
+def _under_lock(path: Path, stale: Callable[[], bool], build: Callable[[], object]) -> None:
+    """build() when stale(), under an exclusive lock on PATH.lock: concurrent first uses (sweep workers,
+    threads) are safe, and whoever gets the lock after another built it finds it fresh."""
+    if not stale():
+        return
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.with_name(path.name + ".lock"), "a") as lock:
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)  # per open file: threads of one process exclude each other too
         try:
-            if is_stale(path, params):
-                build_fmu(params, path)
+            if stale():
+                build()
         finally:
             fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+
+
+def ensure_fmu(params: Params, path: Path | None = None) -> Path:
+    """The FMU at `path` (default: the cache, default_fmu_path()) built with these parameter defaults,
+    rebuilt when missing or stale (under a lock, _under_lock)."""
+    path = Path(path or default_fmu_path())
+    _under_lock(path, lambda: is_stale(path, params), lambda: build_fmu(params, path))
+    return path
+
+
+# -- the master's exchange helper (fmu/exchange.c, loaded by fmu/target.py) -------------------------
+EXCHANGE_SOURCE = Path(__file__).with_name("exchange.c")
+
+
+def exchange_library_path() -> Path:
+    """Where the exchange helper is kept: the cache, one directory per hash of its source and the platform."""
+    digest = hashlib.sha256(f"{sys.platform} {platform.machine()}".encode() + EXCHANGE_SOURCE.read_bytes())
+    return cache_dir() / f"exchange-{digest.hexdigest()[:16]}" / "libcablecell_exchange.so"
+
+
+def build_exchange(out: Path) -> Path:
+    """Compile fmu/exchange.c to a shared library at `out` with Python's own C compiler (sysconfig's CC)."""
+    import subprocess
+    import sysconfig
+
+    cc = shlex.split(sysconfig.get_config_var("CC") or "cc")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        # -ffp-contract=off: no fused multiply-add (the helper does no arithmetic; kept like the plant's)
+        cmd = [*cc, "-O2", "-std=c99", "-ffp-contract=off", "-shared", "-fPIC", "-o", str(tmp), str(EXCHANGE_SOURCE)]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+        except FileNotFoundError:
+            raise BuildError(f"no C compiler ({cc[0]}) to build {EXCHANGE_SOURCE.name}; install gcc") from None
+        if proc.returncode:
+            raise BuildError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
+        tmp.chmod(0o755)
+        tmp.replace(out)  # a loader sees the old library or the new one, never half of one
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out
+
+
+def ensure_exchange() -> Path:
+    """The exchange helper for these sources, built on first use (under a lock, _under_lock)."""
+    path = exchange_library_path()
+    _under_lock(path, lambda: not path.exists(), lambda: build_exchange(path))
     return path

@@ -1,11 +1,13 @@
 """The FMU target: the plant FMU instantiated once through fmpy and stepped one scan per advance().
 
-Hot path (every scan): one raw fmi2SetReal call with preallocated arrays (fmi2SetInteger and
-fmi2SetBoolean only in the scans where a mode or a coil changes), one fmi2DoStep, one
-fmi2GetReal/Integer/Boolean each. fmpy's convenience wrappers allocate per call. The fetched values
-are unpacked once per step into plain tuples (one struct call each: indexing a ctypes array costs
-≈ 40 ns per element), and the images are built with tuple.__new__ (a NamedTuple's own __new__ is a
-Python function: twice the cost).
+Hot path (every scan): two calls into the master's exchange helper (fmu/exchange.c, built beside
+the FMU in the cache) — write(): fmi2SetReal (fmi2SetInteger and fmi2SetBoolean only in the scans
+where a mode or a coil changes); advance(): fmi2DoStep and one fmi2GetReal/Integer/Boolean each —
+on preallocated value-reference and value arrays. A ctypes call costs about as much as the FMU's
+own step; fmpy's convenience wrappers allocate per call. The fetched values are unpacked once per
+step into plain tuples (one struct call each: indexing a ctypes array costs ≈ 40 ns per element),
+and the images are built with tuple.__new__ (a NamedTuple's own __new__ is a Python function:
+twice the cost).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.logging import addLoggerProxy
 
+from fmu.build import ensure_exchange
 from fmu.variables import BY_NAME, VARIABLES, Params, value_reference
 from plc.core.faults import FaultCode
 from plc.core.images import MOTORS, DriveMode, InputImage, MotorFeedback, OutputImage
@@ -50,6 +53,23 @@ _new = tuple.__new__
 
 def _vrs(names: tuple[str, ...]) -> ctypes.Array[c_uint]:
     return (c_uint * len(names))(*(value_reference(n) for n in names))
+
+
+class _Block(ctypes.Structure):
+    _fields_ = [("vr", ctypes.POINTER(c_uint)), ("n", ctypes.c_size_t), ("values", c_void_p)]
+
+
+class _Exchange(ctypes.Structure):
+    """fmu/exchange.c's Exchange, field for field."""
+
+    _fields_ = [("component", c_void_p),
+                *((f, c_void_p) for f in ("set_real", "set_integer", "set_boolean", "do_step", "get_real",
+                                          "get_integer", "get_boolean")),
+                *((f, _Block) for f in ("in_real", "in_int", "in_bool", "out_real", "out_int", "out_bool")),
+                ("send_int", c_int), ("send_bool", c_int), ("t", c_double), ("dt", c_double), ("status", c_int)]
+
+
+_STEP_FAILED = 2  # exchange.c's EXCHANGE_STEP_FAILED (1: a set failed, 3: a get)
 
 
 class FmuTarget(Target):
@@ -94,42 +114,34 @@ class FmuTarget(Target):
         self._last_log = message.decode(errors="replace") if message else ""
 
     def _bind_raw(self, slave: FMU2Slave) -> None:
+        """The exchange helper set up on this instance: the FMU's fmi2 function pointers (as fmpy
+        resolved them from its library), the component, every value-reference and value array."""
         dll = slave.dll
         comp = slave.component
-        self._comp = c_void_p(comp) if not isinstance(comp, c_void_p) else comp
-        for fname in ("fmi2SetReal", "fmi2GetReal"):
-            fn = getattr(dll, fname)
-            fn.argtypes = [c_void_p, ctypes.POINTER(c_uint), ctypes.c_size_t, ctypes.POINTER(c_double)]
-            fn.restype = c_int
-        for fname in ("fmi2SetInteger", "fmi2GetInteger", "fmi2SetBoolean", "fmi2GetBoolean"):
-            fn = getattr(dll, fname)
-            fn.argtypes = [c_void_p, ctypes.POINTER(c_uint), ctypes.c_size_t, ctypes.POINTER(c_int)]
-            fn.restype = c_int
-        dll.fmi2DoStep.argtypes = [c_void_p, c_double, c_double, c_int]
-        dll.fmi2DoStep.restype = c_int
+        x = self._x = _Exchange()
+        x.component = comp.value if isinstance(comp, c_void_p) else comp
+        for field, fname in (("set_real", "fmi2SetReal"), ("set_integer", "fmi2SetInteger"),
+                             ("set_boolean", "fmi2SetBoolean"), ("do_step", "fmi2DoStep"), ("get_real", "fmi2GetReal"),
+                             ("get_integer", "fmi2GetInteger"), ("get_boolean", "fmi2GetBoolean")):
+            setattr(x, field, ctypes.cast(getattr(dll, fname), c_void_p).value)
+        self._in_real, self._in_int, self._in_bool = (c_double * len(_IN_REAL))(), (c_int * 3)(), (c_int * 3)()
+        self._out_real = (c_double * len(_OUT_REAL))()
+        self._out_int, self._out_bool = (c_int * len(_OUT_INT))(), (c_int * len(_OUT_BOOL))()
+        self._vr_arrays = []  # kept alive as long as the structure points at them
+        for field, names, values in (("in_real", _IN_REAL, self._in_real), ("in_int", _IN_INT, self._in_int),
+                                     ("in_bool", _IN_BOOL, self._in_bool), ("out_real", _OUT_REAL, self._out_real),
+                                     ("out_int", _OUT_INT, self._out_int), ("out_bool", _OUT_BOOL, self._out_bool)):
+            vrs = _vrs(names)
+            self._vr_arrays.append(vrs)
+            setattr(x, field, _Block(vrs, len(names), ctypes.addressof(values)))
+        x.dt = self.period_s
+        lib = ctypes.CDLL(str(ensure_exchange()))
+        self._exchange_lib = lib  # kept loaded with the instance
 
-        # The scan's calls go through function pointers of their own without argtypes, every argument
-        # already a ctypes object of the right type (the component a c_void_p, the arrays by
-        # reference, sizes and times as preallocated c_size_t/c_double): argtypes conversion costs
-        # as much as the call itself. fmpy's wrappers keep using the dll's own (typed) functions.
-        def raw(fname: str):
-            return dll._FuncPtr(ctypes.cast(getattr(dll, fname), c_void_p).value)
-
-        self._set_real, self._get_real = raw("fmi2SetReal"), raw("fmi2GetReal")
-        self._set_int, self._get_int = raw("fmi2SetInteger"), raw("fmi2GetInteger")
-        self._set_bool, self._get_bool = raw("fmi2SetBoolean"), raw("fmi2GetBoolean")
-        self._do_step = raw("fmi2DoStep")
-        self._t_step, self._dt_step = c_double(0.0), c_double(self.period_s)
-        self._true = c_int(1)
-        self._vr_in_real, self._in_real = _vrs(_IN_REAL), (c_double * len(_IN_REAL))()
-        self._vr_in_int, self._in_int = _vrs(_IN_INT), (c_int * len(_IN_INT))()
-        self._vr_in_bool, self._in_bool = _vrs(_IN_BOOL), (c_int * len(_IN_BOOL))()
-        self._vr_out_real, self._out_real = _vrs(_OUT_REAL), (c_double * len(_OUT_REAL))()
-        self._vr_out_int, self._out_int = _vrs(_OUT_INT), (c_int * len(_OUT_INT))()
-        self._vr_out_bool, self._out_bool = _vrs(_OUT_BOOL), (c_int * len(_OUT_BOOL))()
-        n = ctypes.c_size_t
-        self._n_in_real, self._n_in_int, self._n_in_bool = n(len(_IN_REAL)), n(len(_IN_INT)), n(len(_IN_BOOL))
-        self._n_out_real, self._n_out_int, self._n_out_bool = n(len(_OUT_REAL)), n(len(_OUT_INT)), n(len(_OUT_BOOL))
+        # called without argtypes, the one argument a preallocated reference: argtypes conversion
+        # costs as much as the call itself
+        self._set, self._step, self._get = lib.exchange_set, lib.exchange_step, lib.exchange_get
+        self._xref = ctypes.byref(x)
 
     def _initialise(self, s: FMU2Slave) -> None:
         s.setupExperiment(startTime=0.0)
@@ -177,11 +189,11 @@ class FmuTarget(Target):
 
     # -- the scan ----------------------------------------------------------------------------
     def _fetch(self) -> None:
-        comp = self._comp
-        if (self._get_real(comp, self._vr_out_real, self._n_out_real, self._out_real)
-                or self._get_int(comp, self._vr_out_int, self._n_out_int, self._out_int)
-                or self._get_bool(comp, self._vr_out_bool, self._n_out_bool, self._out_bool)):
-            raise TargetError(f"plant FMU get failed: {self._last_log}", FaultCode.PLANT)
+        if self._get(self._xref):
+            raise TargetError(f"plant FMU get failed (status {self._x.status}): {self._last_log}", FaultCode.PLANT)
+        self._unpack()
+
+    def _unpack(self) -> None:
         self._r = _UNPACK_REAL(self._out_real)
         self._b = _UNPACK_BOOL(self._out_bool)
         self._truth = self._r[_N_MEAS:] + self._b[3:5]
@@ -209,36 +221,40 @@ class FmuTarget(Target):
     def write(self, out: OutputImage) -> None:
         t, l, rt = out
         _PACK_IN_REAL(self._in_real, 0, t[1], t[2], l[1], l[2], rt[1], rt[2])
-        comp = self._comp
-        failed = self._set_real(comp, self._vr_in_real, self._n_in_real, self._in_real)
-        # modes and coils change a few times per cycle: set them only when they do (2 ctypes calls saved)
+        x = self._x
+        # modes and coils change a few times per cycle: set them only when they do
         modes = (t[0], l[0], rt[0])
         if modes != self._last_modes:
             ii = self._in_int
             ii[0], ii[1], ii[2] = modes
-            failed = failed or self._set_int(comp, self._vr_in_int, self._n_in_int, ii)
+            x.send_int = 1
             self._last_modes = modes
         coils = (t[3], l[3], rt[3])
         if coils != self._last_coils:
             ib = self._in_bool
             ib[0], ib[1], ib[2] = coils
-            failed = failed or self._set_bool(comp, self._vr_in_bool, self._n_in_bool, ib)
+            x.send_bool = 1
             self._last_coils = coils
+        failed = self._set(self._xref)
+        if x.send_int or x.send_bool:
+            x.send_int = x.send_bool = 0
         if failed:
             self._last_modes = self._last_coils = None
             raise TargetError(f"plant FMU rejected the outputs: {self._last_log}", FaultCode.PLANT)
 
     def advance(self, period_s: float) -> None:
-        t0 = self._k * period_s
-        self._t_step.value = t0
-        if period_s != self._dt_step.value:
-            self._dt_step.value = period_s
-        status = self._do_step(self._comp, self._t_step, self._dt_step, self._true)
-        if status:
-            raise TargetError(f"plant FMU step at t={t0:.4f} s failed (status {status}): {self._last_log}",
+        x = self._x
+        t0 = x.t = self._k * period_s
+        if period_s != x.dt:
+            x.dt = period_s
+        code = self._step(self._xref)
+        if code == _STEP_FAILED:
+            raise TargetError(f"plant FMU step at t={t0:.4f} s failed (status {x.status}): {self._last_log}",
                               FaultCode.PLANT)
         self._k += 1
-        self._fetch()
+        if code:
+            raise TargetError(f"plant FMU get failed (status {x.status}): {self._last_log}", FaultCode.PLANT)
+        self._unpack()
 
     # -- truth, counters, faults ---------------------------------------------------------------
     def bus(self) -> tuple[float, float, float, float, float, float]:

@@ -630,3 +630,37 @@ def test_bad_input_is_refused_not_a_crash(fmu_path):
     finally:
         target.close()
 
+
+
+def test_the_exchange_helper_reports_which_call_the_fmu_refused(fmu_path):
+    """fmu/exchange.c makes the scan's FMI calls in two C calls: a refused set surfaces from write()
+    with the FMU's own message (and the modes and coils are sent again next time), a refused get from
+    advance() with its status, after the step was taken."""
+    from fmu.variables import value_reference
+    from plc.core.images import SAFE_OUTPUT
+    from plc.core.target import TargetError
+
+    target = fmu_target(load_config(), fmu_path)
+    target.start()
+    try:
+        target.write(SAFE_OUTPUT)
+        target.advance(DT)
+        in_real, _, _, out_real, _, _ = target._vr_arrays
+        good_in, good_out = in_real[0], out_real[0]
+        in_real[0] = value_reference("truth.y")  # an output: not settable
+        with pytest.raises(TargetError, match="rejected the outputs: set: Real variable is not settable now"):
+            target.write(SAFE_OUTPUT)
+        assert target._last_modes is None and target._last_coils is None
+        in_real[0] = good_in
+        target.reset_scenario()  # after fmi2Error the instance takes only a reset (FMI 2.0 §2.1.5)
+        target.write(SAFE_OUTPUT)
+        assert target._x.send_int == 0 and target._x.send_bool == 0  # sent again, then cleared
+        target.advance(DT)
+        assert target.read().t_s == DT
+        out_real[0] = 10**6  # no such variable
+        with pytest.raises(TargetError, match=r"get failed \(status 3\): get: unknown value reference Real"):
+            target.advance(DT)
+        assert target._k == 2  # the step itself was taken
+        out_real[0] = good_out
+    finally:
+        target.close()

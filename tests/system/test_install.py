@@ -74,6 +74,8 @@ def test_installed_cablecell_runs_from_an_unrelated_directory(installed, tmp_pat
     assert {"summary.json", "trace.csv", "config.yaml", "report.md"} <= {f.name for f in run.iterdir()}
     # the FMU went into the cache, under the hash of the sources it was built from (the same as here)
     assert (cache / "cablecell" / f"fmu-{sources_hash()}" / "CableRobotPlant.fmu").is_file()
+    # and the FMU target's exchange helper, compiled from the packaged fmu/exchange.c
+    assert len(list((cache / "cablecell").glob("exchange-*/libcablecell_exchange.so"))) == 1
     # and the installed copy computes what the source tree does
     ours = tmp_path / "source-tree"
     run_cycle(load_config(), "swing", "fmu", ours)

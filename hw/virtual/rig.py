@@ -226,7 +226,7 @@ class VirtualCell:
 def _plant_main(conn: Connection, cfg: CellConfig, io: CellIo, camera_destination: tuple[str, int],
                 fmu_path: str, can_peer: tuple[str, int], block_name: str, ads_backend: str) -> None:
     """Entry point of the plant process (spawned; module-level so that it can be imported there)."""
-    _tune_process()
+    _tune_process(cfg.scan.realtime_cpu)
     side: PlantSide | None = None
     block = SeqlockBlock(_N_HEAD + len(TRUTH_NAMES), name=block_name, text_bytes=512)
     try:
@@ -245,7 +245,7 @@ def _plant_main(conn: Connection, cfg: CellConfig, io: CellIo, camera_destinatio
         conn.close()
 
 
-def _tune_process() -> None:
+def _tune_process(scan_cpu: int | None) -> None:
     """The plant process is the rig's real-time part, as a HIL simulator's is: SCHED_FIFO where
     permitted (root or CAP_SYS_NICE; otherwise it stays SCHED_OTHER and only works less well on a
     loaded machine), so that other load on the host neither delays a plant step (the drivers'
@@ -254,12 +254,16 @@ def _tune_process() -> None:
     step lateness and as ADS answer latency."""
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
-    # one CPU of its own (the last one allowed) when there are two or more: the scheduler then keeps
-    # the scan's process off it, so a plant step never preempts a scan (measured: fewer overruns)
+    # one CPU of its own when there are two or more: the scheduler then keeps the scan's process off
+    # it, so a plant step never preempts a scan (measured: fewer overruns). Not the CPU a real-time
+    # scan pins itself to (scan.realtime_cpu, default the last): two SCHED_FIFO tasks on one CPU
+    # take turns (bench_virtual.py --realtime at 1 ms, two alternating pairs: overruns 5.9 / 5.1 %
+    # with both on the last CPU, 5.0 / 3.9 % apart)
     with contextlib.suppress(OSError, AttributeError):
         cpus = sorted(os.sched_getaffinity(0))
         if len(cpus) >= 2:
-            os.sched_setaffinity(0, {cpus[-1]})
+            scan_cpu = cpus[-1] if scan_cpu is None else scan_cpu
+            os.sched_setaffinity(0, {next(c for c in cpus if c != scan_cpu)})
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
 

@@ -330,3 +330,30 @@ def test_virtual_cell_completes_the_default_task_like_the_fmu_target(cfg, tmp_pa
     assert multiprocessing.active_children() == []
     assert port_free()
     assert wait_until(lambda: {t.ident for t in threading.enumerate()} <= threads0, 2.0)
+
+
+def _plant_cpu(scan_cpu, queue) -> None:
+    """In a child: the plant process's tuning, and the CPUs it left the process on."""
+    from hw.virtual.rig import _tune_process
+
+    _tune_process(scan_cpu)
+    queue.put(sorted(os.sched_getaffinity(0)))
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="two CPUs or more, Linux affinity")
+@pytest.mark.parametrize("scan_cpu", [None, "first"])
+def test_the_plant_process_keeps_off_the_cpu_a_realtime_scan_pins_itself_to(scan_cpu):
+    """Two SCHED_FIFO tasks on one CPU take turns: the plant takes one CPU of its own, never the one
+    scan.realtime pins the scan to (scan.realtime_cpu, by default the last one)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    scan = cpus[-1] if scan_cpu is None else cpus[0]
+    ctx = multiprocessing.get_context("spawn")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_plant_cpu, args=(None if scan_cpu is None else cpus[0], queue))
+    child.start()
+    try:
+        plant = queue.get(timeout=120)
+    finally:
+        child.join(timeout=120)
+    assert len(plant) == 1 and plant[0] in cpus and plant[0] != scan

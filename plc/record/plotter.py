@@ -58,6 +58,11 @@ def serve(fd: int) -> None:
         conn.send(("ok", write_run_plots(out_dir, summary, trace)))
     except Exception as exc:  # noqa: BLE001 - reported to the run's process, which draws the plots itself
         conn.send(("err", f"{type(exc).__name__}: {exc}"))
+    # answered, every PNG written and closed: nothing left to do, so no interpreter teardown (with
+    # matplotlib and numpy loaded it took 0.2 s, which the run waited out in close())
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 class RunPlotter:

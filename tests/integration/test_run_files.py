@@ -151,11 +151,13 @@ def test_the_plot_process_draws_in_a_process_of_its_own(tmp_path, caplog):
     summary, trace = _plotted_run()
     plotter = RunPlotter()
     try:
-        assert plotter._proc is not None and plotter._proc.pid != os.getpid() and plotter._proc.poll() is None
+        proc = plotter._proc
+        assert proc is not None and proc.pid != os.getpid() and proc.poll() is None
         plotter.draw(tmp_path, summary, trace)
         assert sorted(plotter.wait()) == sorted(PLOTS)
     finally:
         plotter.close()
+    assert proc.returncode == 0  # it ended by itself once it had answered (not killed: -9)
     assert not [r for r in caplog.records if r.name == "plc.record.plotter"]  # no fallback
     for name in PLOTS:
         assert (tmp_path / name).stat().st_size > 10_000, name

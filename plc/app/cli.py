@@ -47,10 +47,24 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_CONFIG
     args = _parser().parse_args(argv)
     try:
-        return int(args._verb.run(args))
+        code = int(args._verb.run(args))
     except KeyboardInterrupt:  # a run's trace.csv holds what was scanned (its writer closes on the way out)
         print(f"cablecell {args._verb.name}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        code = EXIT_INTERRUPTED
+    if argv is None and args._verb.exit_at_once:
+        _exit_at_once(code)
+    return code
+
+
+def _exit_at_once(code: int) -> NoReturn:
+    """End the process without the interpreter's teardown: the output flushed, the log handlers closed."""
+    import logging
+    import os
+
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -104,3 +104,29 @@ def test_ctrl_c_in_a_run_is_one_line_exit_130_and_leaves_the_trace(tmp_path):
     assert wait_until(group_gone, interval_s=0.01)
     trace = read_trace(out / "trace.csv")
     assert 0 < trace.scans < 12750 and trace.data["t"][-1] < 5.0
+
+
+def test_a_run_process_ends_without_the_interpreters_teardown_and_its_output_whole(tmp_path):
+    """`cablecell run` (argv from the command line) exits at once when done: no atexit handler runs
+    (the interpreter's teardown, 0.1-0.15 s of freeing a run's memory, is skipped), and nothing it
+    printed or wrote is lost. A caller's main([...]) returns as before (every other test)."""
+    import os
+    import subprocess
+    import sys
+
+    site, mark, out = tmp_path / "site", tmp_path / "teardown-ran", tmp_path / "run"
+    site.mkdir()
+    handler = f"atexit.register(lambda: open({str(mark)!r}, 'w').close())"
+    (site / "sitecustomize.py").write_text(f"import atexit\n{handler}\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)}
+    done = subprocess.run([sys.executable, "-m", "plc", "run", "--out", str(out)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.splitlines()[-1] == f"run directory: {out}"  # flushed before the exit
+    assert "energy:" in done.stdout
+    assert json.loads((out / "summary.json").read_text())["completed"] is True
+    assert {"trace.csv", "report.md", "trajectory.png", "energy.png", "brakes.png"} <= {p.name for p in out.iterdir()}
+    assert not mark.exists()
+    # the same interpreter with the same sitecustomize does run atexit handlers otherwise
+    subprocess.run([sys.executable, "-c", "pass"], env=env, check=True, timeout=120)
+    assert mark.exists()

@@ -21,6 +21,10 @@ class Verb:
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
     epilog: str = ""
+    # the `cablecell` process may end at once when this verb is done (os._exit, after its output is
+    # flushed): it stops every process, thread and file it started itself, so the interpreter's
+    # teardown has nothing left to do but free memory (0.1-0.15 s after a default run)
+    exit_at_once: bool = False
 
 
 MODULES = ("build_fmu", "run", "compare", "check", "sweep", "optimize", "serve", "report", "export", "replay")

@@ -53,4 +53,4 @@ VERB = Verb("run", "one pick-and-place cycle; writes a run directory",
             "injections), report.md and plots into the run directory. `--config RUN/config.yaml` runs it again, "
             "trace.csv bit for bit.", _args, _run,
             f"{EXIT_CODES}\nexample: cablecell run --controller ptp --set payload.mass=25 --out runs/ptp25\n"
-            "         cablecell run --config runs/ptp25/config.yaml --out runs/again")
+            "         cablecell run --config runs/ptp25/config.yaml --out runs/again", exit_at_once=True)

@@ -157,6 +157,9 @@ def main(argv: list[str] | None = None) -> None:
           f"({spread(scan)}; {args.reps} reps x {args.steps} steps)")
     print(f"  raw fmi2DoStep alone         : median {statistics.median(raw):8.2f} µs/step  "
           f"({spread(raw)}; {args.reps} reps x {args.steps} steps)")
+    target_us, ratio = statistics.median(scan), statistics.median(scan) / statistics.median(raw)
+    print(f"  FmuTarget against the raw step: {ratio:.2f}x [goal ≤ 3x: {'met' if ratio <= 3 else 'not met'}], "
+          f"{target_us:.2f} µs [goal ≤ 4 µs: {'met' if target_us <= 4 else 'not met'}] (issue 18)")
     print(f"  real-time factor, FMU alone  : median {statistics.median(rtf):8.1f} x  "
           f"({args.sim_s:g} s simulated in {dt * 1e3:g} ms steps; min {min(rtf):.1f}, max {max(rtf):.1f}; 5 reps)")
 

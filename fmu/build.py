@@ -308,8 +308,7 @@ def build_exchange(out: Path) -> Path:
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        # -ffp-contract=off: no fused multiply-add (the helper does no arithmetic; kept like the plant's)
-        cmd = [*cc, "-O2", "-std=c99", "-ffp-contract=off", "-shared", "-fPIC", "-o", str(tmp), str(EXCHANGE_SOURCE)]
+        cmd = [*cc, "-O2", "-std=c99", "-shared", "-fPIC", "-o", str(tmp), str(EXCHANGE_SOURCE)]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True)
         except FileNotFoundError:

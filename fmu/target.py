@@ -124,7 +124,8 @@ class FmuTarget(Target):
                              ("set_boolean", "fmi2SetBoolean"), ("do_step", "fmi2DoStep"), ("get_real", "fmi2GetReal"),
                              ("get_integer", "fmi2GetInteger"), ("get_boolean", "fmi2GetBoolean")):
             setattr(x, field, ctypes.cast(getattr(dll, fname), c_void_p).value)
-        self._in_real, self._in_int, self._in_bool = (c_double * len(_IN_REAL))(), (c_int * 3)(), (c_int * 3)()
+        self._in_real = (c_double * len(_IN_REAL))()
+        self._in_int, self._in_bool = (c_int * len(_IN_INT))(), (c_int * len(_IN_BOOL))()
         self._out_real = (c_double * len(_OUT_REAL))()
         self._out_int, self._out_bool = (c_int * len(_OUT_INT))(), (c_int * len(_OUT_BOOL))()
         self._vr_arrays = []  # kept alive as long as the structure points at them
@@ -190,8 +191,11 @@ class FmuTarget(Target):
     # -- the scan ----------------------------------------------------------------------------
     def _fetch(self) -> None:
         if self._get(self._xref):
-            raise TargetError(f"plant FMU get failed (status {self._x.status}): {self._last_log}", FaultCode.PLANT)
+            raise self._get_failed()
         self._unpack()
+
+    def _get_failed(self) -> TargetError:
+        return TargetError(f"plant FMU get failed (status {self._x.status}): {self._last_log}", FaultCode.PLANT)
 
     def _unpack(self) -> None:
         self._r = _UNPACK_REAL(self._out_real)
@@ -253,7 +257,7 @@ class FmuTarget(Target):
                               FaultCode.PLANT)
         self._k += 1
         if code:
-            raise TargetError(f"plant FMU get failed (status {x.status}): {self._last_log}", FaultCode.PLANT)
+            raise self._get_failed()
         self._unpack()
 
     # -- truth, counters, faults ---------------------------------------------------------------

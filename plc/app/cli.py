@@ -10,6 +10,7 @@ from typing import NoReturn
 
 from plc.app.exits import EXIT_CONFIG, EXIT_INTERRUPTED
 from plc.app.verbs import verbs
+from plc.core.processes import exit_now
 
 
 class _Parser(argparse.ArgumentParser):
@@ -52,19 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cablecell {args._verb.name}: interrupted", file=sys.stderr)
         code = EXIT_INTERRUPTED
     if argv is None and args._verb.exit_at_once:
-        _exit_at_once(code)
+        exit_now(code)  # no interpreter teardown after the verb's work (Verb.exit_at_once)
     return code
-
-
-def _exit_at_once(code: int) -> NoReturn:
-    """End the process without the interpreter's teardown: the output flushed, the log handlers closed."""
-    import logging
-    import os
-
-    logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
 
 
 if __name__ == "__main__":

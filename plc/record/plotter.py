@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 import plc
-from plc.core.processes import sigint_ignored
+from plc.core.processes import exit_now, sigint_ignored
 from plc.record.report import plot_columns, write_run_plots
 from plc.record.trace import Columns, Trace
 
@@ -58,11 +58,9 @@ def serve(fd: int) -> None:
         conn.send(("ok", write_run_plots(out_dir, summary, trace)))
     except Exception as exc:  # noqa: BLE001 - reported to the run's process, which draws the plots itself
         conn.send(("err", f"{type(exc).__name__}: {exc}"))
-    # answered, every PNG written and closed: nothing left to do, so no interpreter teardown (with
-    # matplotlib and numpy loaded it took 0.2 s, which the run waited out in close())
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)
+    # answered, every PNG written and closed: no interpreter teardown (with matplotlib and numpy
+    # loaded it took 0.2 s, which the run waited out in close())
+    exit_now(0)
 
 
 class RunPlotter:

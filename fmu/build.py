@@ -264,9 +264,10 @@ def is_stale(fmu_path: Path, params: Params) -> bool:
     return built_guid(fmu_path) != _guid(params)
 
 
-def _under_lock(path: Path, stale: Callable[[], bool], build: Callable[[], object]) -> None:
+def build_once(path: Path, stale: Callable[[], bool], build: Callable[[], object]) -> None:
     """build() when stale(), under an exclusive lock on PATH.lock: concurrent first uses (sweep workers,
-    threads) are safe, and whoever gets the lock after another built it finds it fresh."""
+    threads, processes) are safe, and whoever gets the lock after another built it finds it fresh. What
+    cablecell builds into the per-user cache (the FMU, its exchange helper, the compiled tree) is built so."""
     if not stale():
         return
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -281,9 +282,9 @@ def _under_lock(path: Path, stale: Callable[[], bool], build: Callable[[], objec
 
 def ensure_fmu(params: Params, path: Path | None = None) -> Path:
     """The FMU at `path` (default: the cache, default_fmu_path()) built with these parameter defaults,
-    rebuilt when missing or stale (under a lock, _under_lock)."""
+    rebuilt when missing or stale (under a lock, build_once)."""
     path = Path(path or default_fmu_path())
-    _under_lock(path, lambda: is_stale(path, params), lambda: build_fmu(params, path))
+    build_once(path, lambda: is_stale(path, params), lambda: build_fmu(params, path))
     return path
 
 
@@ -323,7 +324,7 @@ def build_exchange(out: Path) -> Path:
 
 
 def ensure_exchange() -> Path:
-    """The exchange helper for these sources, built on first use (under a lock, _under_lock)."""
+    """The exchange helper for these sources, built on first use (under a lock, build_once)."""
     path = exchange_library_path()
-    _under_lock(path, lambda: not path.exists(), lambda: build_exchange(path))
+    build_once(path, lambda: not path.exists(), lambda: build_exchange(path))
     return path

@@ -12,7 +12,6 @@ fusing a multiply and an add where the CPU has FMA) — tests/system/test_native
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import importlib.util
 import os
@@ -104,29 +103,28 @@ def compile_tree(tree: Path, log: Path, root: Path = ROOT) -> None:
 
 
 def ensure_tree(root: Path = ROOT) -> Path:
-    """The compiled tree of these sources, built when missing (under a lock: concurrent first uses
-    build once; the tree appears complete or not at all)."""
+    """The compiled tree of these sources, built when missing (under the cache's build lock,
+    fmu.build.build_once: concurrent first uses build once; the tree appears complete or not at all)."""
+    from fmu.build import build_once
+
     path = tree_path(root)
     if path.is_dir():
         return path
     missing = [name for name in ("mypyc", "setuptools") if importlib.util.find_spec(name) is None]
     if missing:
         raise NativeError(f"{ENV_SWITCH}=1 needs {' and '.join(missing)}: pip install -e '.[native]'")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "a") as lock:
-        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+
+    def build() -> None:
+        print("cablecell: compiling the scan's hot path with mypyc (once per version of the sources, "
+              "about a minute) ...", file=sys.stderr, flush=True)
+        staging = Path(tempfile.mkdtemp(prefix=path.name + ".", dir=path.parent))
         try:
-            if not path.is_dir():
-                print("cablecell: compiling the scan's hot path with mypyc (once per version of the sources, "
-                      "about a minute) ...", file=sys.stderr, flush=True)
-                staging = Path(tempfile.mkdtemp(prefix=path.name + ".", dir=path.parent))
-                try:
-                    compile_tree(staging / "tree", path.with_name(path.name + ".log"), root)
-                    (staging / "tree").rename(path)
-                finally:
-                    shutil.rmtree(staging, ignore_errors=True)
+            compile_tree(staging / "tree", path.with_name(path.name + ".log"), root)
+            (staging / "tree").rename(path)
         finally:
-            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+            shutil.rmtree(staging, ignore_errors=True)
+
+    build_once(path, lambda: not path.is_dir(), build)
     return path
 
 

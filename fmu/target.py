@@ -225,23 +225,26 @@ class FmuTarget(Target):
     def write(self, out: OutputImage) -> None:
         t, l, rt = out
         _PACK_IN_REAL(self._in_real, 0, t[1], t[2], l[1], l[2], rt[1], rt[2])
-        x = self._x
-        # modes and coils change a few times per cycle: set them only when they do
+        # modes and coils change a few times per cycle: set them only when they do (a field of the
+        # ctypes structure costs a lookup to read or write: touched only in those scans)
+        flagged = False
         modes = (t[0], l[0], rt[0])
         if modes != self._last_modes:
             ii = self._in_int
             ii[0], ii[1], ii[2] = modes
-            x.send_int = 1
+            self._x.send_int = 1
             self._last_modes = modes
+            flagged = True
         coils = (t[3], l[3], rt[3])
         if coils != self._last_coils:
             ib = self._in_bool
             ib[0], ib[1], ib[2] = coils
-            x.send_bool = 1
+            self._x.send_bool = 1
             self._last_coils = coils
+            flagged = True
         failed = self._set(self._xref)
-        if x.send_int or x.send_bool:
-            x.send_int = x.send_bool = 0
+        if flagged:
+            self._x.send_int = self._x.send_bool = 0
         if failed:
             self._last_modes = self._last_coils = None
             raise TargetError(f"plant FMU rejected the outputs: {self._last_log}", FaultCode.PLANT)
